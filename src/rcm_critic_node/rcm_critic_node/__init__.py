@@ -1,0 +1,1 @@
+"""Matching critic (speaker) of RCM and the critic node."""

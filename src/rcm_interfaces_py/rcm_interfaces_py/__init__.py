@@ -1,0 +1,1 @@
+"""Message types, codecs, topic names and QoS of the RCM navigation stack."""

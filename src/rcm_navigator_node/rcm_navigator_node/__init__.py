@@ -1,0 +1,1 @@
+"""Reasoning navigator policy of RCM and the navigator node."""

@@ -1,0 +1,1 @@
+"""The procedural R2R-format world: layouts, features, instructions, and the generator."""

@@ -1,0 +1,1 @@
+"""Offline trainer for RCM + SIL: critic pre-training, SL, RL, SIL, evaluation and ablations."""
