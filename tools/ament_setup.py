@@ -14,7 +14,8 @@ from pathlib import Path
 
 from setuptools import find_packages, setup
 
-_WRAPPER = '#!/bin/sh\n# ros2 run shim for a pip install: the console script lives in <prefix>/bin\nexec "$(dirname "$0")/../../bin/{exe}" "$@"\n'
+_WRAPPER = ('#!/bin/sh\n# ros2 run shim for a pip install: the console script lives in <prefix>/bin\n'
+            'exec "$(dirname "$0")/../../bin/{exe}" "$@"\n')
 
 
 def _is_colcon_build(argv: list[str]) -> bool:

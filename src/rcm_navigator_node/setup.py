@@ -11,6 +11,6 @@ ament_setup(
     "rcm_navigator_node",
     "Reasoning navigator policy of RCM and the navigator node",
     scripts={
-        
+
     },
 )

@@ -65,7 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     for split in args.splits:
         eps = ds.splits[split]
         rows = {}
-        for name, res in (("random walker", run_random_walker(env, eps, rng)), ("shortest-path oracle", run_oracle(env, eps))):
+        agents = (("random walker", run_random_walker(env, eps, rng)), ("shortest-path oracle", run_oracle(env, eps)))
+        for name, res in agents:
             rows[name], _ = evaluate(parse_results(None, res), ds, split)
             if args.out:
                 args.out.mkdir(parents=True, exist_ok=True)

@@ -20,8 +20,14 @@ import numpy as np
 
 from ..errors import DataError
 from ..graph import NavGraph
-from ..r2r_io import PathRecord, ViewpointRecord, write_connectivity, write_hdf5_features, write_split, \
-    write_tsv_features
+from ..r2r_io import (
+    PathRecord,
+    ViewpointRecord,
+    write_connectivity,
+    write_hdf5_features,
+    write_split,
+    write_tsv_features,
+)
 from .language import write_instructions
 from .layout import House, LayoutConfig, build_house
 from .render import FeatureEncoder, RenderConfig, render_house

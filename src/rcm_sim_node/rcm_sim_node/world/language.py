@@ -165,7 +165,8 @@ class Writer:
                 where = p(lx.STOP_NEAR)
                 tail = p(("", "", f" in {self.room(e.room)}"))
                 return f"{stop} {where} {self.obj(e.obj, max(self.detail, 0.6))}{tail}"
-            return f"{stop} {p(('in', 'inside', 'once you are in', 'in the middle of') + lx.AT_END)} {self.room(e.room)}"
+            where = p(("in", "inside", "once you are in", "in the middle of") + lx.AT_END)
+            return f"{stop} {where} {self.room(e.room)}"
         raise ValueError(e.kind)
 
     def join(self, clauses: list[str]) -> str:

@@ -14,8 +14,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .lexicon import (CATEGORIES, COLOURS, DEFAULT_FLOORS, OUTDOOR_REGIONS, REGION_FLOOR, REGION_WEIGHTS,
-                      SIZES, STYLES, categories_for)
+from .lexicon import (
+    CATEGORIES,
+    COLOURS,
+    DEFAULT_FLOORS,
+    OUTDOOR_REGIONS,
+    REGION_FLOOR,
+    REGION_WEIGHTS,
+    SIZES,
+    STYLES,
+    categories_for,
+)
 
 FLOOR_HEIGHT = 3.0  # metres between floors
 CAMERA_HEIGHT = 1.5
@@ -28,8 +37,8 @@ class LayoutConfig:
     """Sizes of one house; defaults give 40-120 viewpoints like R2R scans."""
 
     two_floor_prob: float = 0.35
-    footprint_area: tuple[float, float] = (150.0, 270.0)  # m^2, one-floor house
-    two_floor_area: tuple[float, float] = (95.0, 165.0)  # m^2 per floor
+    footprint_area: tuple[float, float] = (175.0, 275.0)  # m^2, one-floor house
+    two_floor_area: tuple[float, float] = (110.0, 160.0)  # m^2 per floor
     room_area: tuple[float, float] = (11.0, 26.0)
     min_room_side: float = 3.0
     grid_spacing: float = 2.2

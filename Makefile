@@ -1,0 +1,57 @@
+# Two entry points (see README): `make demo` runs the main job, `make test` runs the test suite.
+# Both create or reuse the virtual environment .venv, install the pinned dependencies and the
+# workspace packages, and run. DDS never leaves loopback and every run gets its own domain id.
+PYTHON ?= python3
+VENV ?= .venv
+PKGS := rcm_interfaces_py rcm_sim_node rcm_navigator_node rcm_critic_node rcm_trainer
+BIN := $(VENV)/bin
+DATA ?= data
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= $(shell echo $$(( $$$$ % 90 + 10 )))
+export AMENT_PREFIX_PATH := $(abspath $(VENV))
+export PIP_DISABLE_PIP_VERSION_CHECK := 1
+
+.PHONY: all install demo test world baselines bench lint clean colcon
+
+all: install
+
+$(VENV)/.deps: requirements.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q -r requirements.txt
+	touch $@
+
+# A regular (not editable) install: editable wheels drop data_files, which carry the ament index
+# marker and the lib/<pkg>/ executables that `ros2 run` needs.
+SOURCES := $(shell find src tools -name '*.py' -o -name '*.cfg' -o -name '*.xml' -o -name '*.yaml' -o -path '*/resource/*' | grep -v '/build/')
+$(VENV)/.installed: $(VENV)/.deps $(SOURCES)
+	$(BIN)/pip install -q --no-deps --no-build-isolation --force-reinstall $(addprefix ./src/,$(PKGS))
+	test -x $(BIN)/rcm_world
+	touch $@
+
+install: $(VENV)/.installed
+
+$(DATA)/default/stats.json: $(VENV)/.installed
+	$(BIN)/rcm_world --preset default --out $(DATA)/default
+
+world: $(DATA)/default/stats.json
+
+baselines: world
+	$(BIN)/rcm_baselines --data $(DATA)/default --out results/baselines
+
+demo: baselines
+
+test: install
+	$(BIN)/ruff check src tests bench tools
+	$(BIN)/python -m pytest -q tests
+
+bench: world
+	$(BIN)/python bench/bench_env.py --data $(DATA)/default --out bench/out/env.json
+
+lint: install
+	$(BIN)/ruff check src tests bench tools
+
+colcon: install
+	$(BIN)/colcon build --base-paths src --build-base build/colcon --install-base install
+
+clean:
+	rm -rf $(VENV) build install log src/*/build src/*/*.egg-info

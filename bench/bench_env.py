@@ -1,0 +1,87 @@
+"""Benchmark: environment throughput (agent-steps/s, batch 64) at D = the default and D = 2048, and load time.
+
+Prints the figures and writes JSON. Medians over repeats measured in one run; absolute numbers drift
+on shared machines, so compare the ratios. Usage:
+    python bench/bench_env.py --data data/default --out bench/out/env.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from rcm_sim_node.dataset import R2RDataset
+from rcm_sim_node.env import PanoramicEnv
+from rcm_sim_node.world.generate import PRESETS, generate
+
+SPLITS = ("train", "val_seen", "val_unseen", "test")
+
+
+def load(data: Path) -> tuple[R2RDataset, float]:
+    t = time.perf_counter()
+    ds = R2RDataset(data, SPLITS)
+    for g in ds.graphs.values():
+        g.distances  # noqa: B018  (all-pairs distances are part of being ready)
+    return ds, time.perf_counter() - t
+
+
+def throughput(ds: R2RDataset, batch: int, repeats: int, seed: int = 0) -> dict:
+    env = PanoramicEnv(ds)
+    rng = np.random.default_rng(seed)
+    eps = ds.splits["train"]
+    rates = []
+    for _ in range(repeats):
+        chosen = [eps[int(i)] for i in rng.integers(len(eps), size=batch)]
+        t = time.perf_counter()
+        obs = env.reset(chosen)
+        steps = 0
+        while not env.all_done:
+            n = obs.cand_mask.sum(1) - 1
+            act = np.where(obs.done, 0, 1 + (rng.random(batch) * n).astype(int))
+            steps += int((~obs.done).sum())
+            obs = env.step(act)
+        rates.append(steps / (time.perf_counter() - t))
+    return {"batch": batch, "repeats": repeats, "agent_steps_per_s_median": statistics.median(rates),
+            "agent_steps_per_s_min": min(rates), "agent_steps_per_s_max": max(rates)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=Path("data/default"))
+    ap.add_argument("--out", type=Path, default=Path("bench/out/env.json"))
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--skip-2048", action="store_true")
+    args = ap.parse_args()
+    report: dict = {"machine": platform.processor() or platform.machine(), "python": platform.python_version()}
+    ds, seconds = load(args.data)
+    report[f"D{ds.feature_dim}"] = {"load_seconds": seconds, "viewpoints": len(ds.feature_index),
+                                    "feature_file": str(ds.feature_file), **throughput(ds, args.batch, args.repeats)}
+    del ds
+    if not args.skip_2048:
+        with tempfile.TemporaryDirectory() as tmp:
+            preset = replace(PRESETS["default"], render=replace(PRESETS["default"].render, feature_dim=2048))
+            t = time.perf_counter()
+            generate(Path(tmp), preset, seed=0, feature_format="hdf5", verbose=False)
+            gen = time.perf_counter() - t
+            ds, seconds = load(Path(tmp))
+            report["D2048"] = {"load_seconds": seconds, "generation_seconds": gen, "format": "hdf5",
+                               "viewpoints": len(ds.feature_index), **throughput(ds, args.batch, args.repeats)}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=1))
+    for key, val in report.items():
+        if isinstance(val, dict):
+            print(f"{key}: load {val['load_seconds']:.2f} s, {val['agent_steps_per_s_median']:.0f} agent-steps/s "
+                  f"(batch {val['batch']}, median of {val['repeats']})")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,78 @@
+"""Shared fixtures: a hand-written dataset in the official formats, and the tiny procedural world."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import struct
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+ROOT = Path(__file__).resolve().parents[1]
+SOURCES = [str(p) for p in sorted((ROOT / "src").iterdir()) if (p / "setup.py").exists()]
+# Subprocesses (CLIs, nodes) run the working tree's code too.
+os.environ["PYTHONPATH"] = os.pathsep.join(SOURCES + [os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+
+HAND_SCAN = "hAnD5cAn0x1"
+# Viewpoints of the hand-written scan: name -> (x, y, included); z is 1.5 for all.
+HAND_VPS = {"A": (0.0, 0.0, True), "B": (2.0, 0.0, True), "C": (4.0, 0.0, True), "D": (4.0, 2.0, True),
+            "E": (4.0, 5.0, True), "X": (0.0, 2.0, False)}
+HAND_EDGES = [("A", "B"), ("B", "C"), ("C", "D"), ("D", "E"), ("A", "X")]
+HAND_DIM = 4
+
+
+def vid(name: str) -> str:
+    return (name * 32)[:32].lower().replace("x", "f") if name != "X" else "0" * 32
+
+
+def hand_feature(name: str) -> list[float]:
+    """[36 x 4] row-major, value = 100 * viewpoint number + 10 * view index + channel / 10."""
+    k = "ABCDEX".index(name)
+    return [100 * k + 10 * v + c / 10 for v in range(36) for c in range(HAND_DIM)]
+
+
+def write_hand_dataset(root: Path, edges: list[tuple[str, str]] = HAND_EDGES, skip_feature: str | None = None,
+                       path: list[str] | None = None) -> Path:
+    names = list(HAND_VPS)
+    conn = root / "connectivity"
+    conn.mkdir(parents=True)
+    (conn / "scans.txt").write_text(HAND_SCAN + "\n")
+    entries = []
+    for n in names:
+        x, y, inc = HAND_VPS[n]
+        unob = [(n, m) in edges or (m, n) in edges for m in names]
+        entries.append({"image_id": vid(n), "pose": [1, 0, 0, x, 0, 1, 0, y, 0, 0, 1, 1.5, 0, 0, 0, 1],
+                        "included": inc, "visible": unob, "unobstructed": unob, "height": 1.51})
+    (conn / f"{HAND_SCAN}_connectivity.json").write_text(json.dumps(entries))
+    split = [{"path_id": 7, "scan": HAND_SCAN, "path": [vid(n) for n in (path or ["A", "B", "C", "D"])],
+              "heading": 0.0, "distance": 6.0,
+              "instructions": ["Walk forward past the sofa and turn left.", "Go ahead then left.",
+                               "Head straight, take a left and stop."]}]
+    (root / "R2R_val_seen.json").write_text(json.dumps(split))
+    feats = root / "img_features"
+    feats.mkdir()
+    lines = []
+    for n in names:
+        if n == skip_feature or not HAND_VPS[n][2]:
+            continue
+        blob = base64.b64encode(struct.pack(f"<{36 * HAND_DIM}f", *hand_feature(n))).decode()
+        lines.append("\t".join([HAND_SCAN, vid(n), "640", "480", "60", blob]))
+    (feats / "hand.tsv").write_text("\n".join(lines) + "\n")
+    return root
+
+
+@pytest.fixture
+def hand_dir(tmp_path: Path) -> Path:
+    return write_hand_dataset(tmp_path / "hand")
+
+
+@pytest.fixture(scope="session")
+def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from rcm_sim_node.world.generate import PRESETS, generate
+
+    out = tmp_path_factory.mktemp("tiny_world")
+    generate(out, PRESETS["tiny"], seed=0, verbose=False)
+    return out

@@ -1,0 +1,100 @@
+"""The batched panoramic environment: candidates, orientation features, headings, teacher, limits."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import hand_feature, vid
+from rcm_sim_node.dataset import R2RDataset
+from rcm_sim_node.env import STOP, PanoramicEnv
+from rcm_sim_node.geometry import closest_view, orientation_feature, view_orientation
+
+
+@pytest.fixture
+def env(hand_dir: Path) -> PanoramicEnv:
+    return PanoramicEnv(R2RDataset(hand_dir, ("val_seen",)), max_steps=4)
+
+
+def test_view_conventions() -> None:
+    assert closest_view(0.0, 0.0) == 12  # straight ahead at the horizon
+    assert closest_view(math.radians(90), math.radians(-30)) == 3  # right, looking down
+    assert closest_view(math.radians(330), math.radians(25)) == 35
+    f = orientation_feature(np.array(math.pi / 2), np.array(0.0))
+    assert f.shape == (128,)
+    np.testing.assert_allclose(f[:4], [1.0, 0.0, 0.0, 1.0], atol=1e-7)
+    np.testing.assert_allclose(f[4:8], f[:4])
+    vo = view_orientation(math.radians(30))
+    np.testing.assert_allclose(vo[13, :4], [0.0, 1.0, 0.0, 1.0], atol=1e-6)  # view 13 faces the agent's heading
+
+
+def test_candidates_stop_first_and_features(env: PanoramicEnv) -> None:
+    eps = env.dataset.splits["val_seen"]
+    obs = env.reset(eps[:1])
+    # At A (0,0) heading 0 (+y): the only neighbour is B at (2,0), i.e. heading 90 deg, view 12 + 3 = 15.
+    assert obs.cand_mask.tolist() == [[True, True]]
+    assert obs.cand_viewpoint == [[vid("B")]]
+    assert not obs.cand_feat[0, STOP].any()  # STOP: all-zero feature
+    np.testing.assert_allclose(obs.cand_feat[0, 1, :4], np.array(hand_feature("A"), np.float32).reshape(36, 4)[15])
+    np.testing.assert_allclose(obs.cand_feat[0, 1, 4:8], [1.0, 0.0, 0.0, 1.0], atol=1e-6)  # 90 deg to the right
+    assert obs.teacher.tolist() == [1] and obs.distance[0] == pytest.approx(6.0)
+    assert obs.panorama.shape == (1, 36, 4) and obs.view_orient.shape == (1, 36, 128)
+
+
+def test_moving_faces_the_candidate_and_teacher_reaches_goal(env: PanoramicEnv) -> None:
+    eps = env.dataset.splits["val_seen"]
+    obs = env.reset(eps[:2], headings=[0.0, math.pi])
+    obs = env.step([1, 1])
+    assert obs.heading == pytest.approx([math.pi / 2] * 2)
+    # At B: neighbours A (heading 270) and C (heading 90) in graph order; relative to heading 90 deg
+    assert obs.cand_viewpoint[0] == [vid("A"), vid("C")]
+    np.testing.assert_allclose(obs.cand_feat[0, 1, 4:6], [0.0, -1.0], atol=1e-6)  # A is behind
+    np.testing.assert_allclose(obs.cand_feat[0, 2, 4:6], [0.0, 1.0], atol=1e-6)  # C ahead
+    while not env.all_done:
+        obs = env.step(obs.teacher)
+    traj = [t[0] for t in env.results()[0]["trajectory"]]
+    assert traj == [vid(n) for n in "ABCD"]
+    assert obs.distance.tolist() == [0.0, 0.0]
+
+
+def test_step_limit_and_finished_episodes_ignore_actions(env: PanoramicEnv) -> None:
+    eps = env.dataset.splits["val_seen"]
+    obs = env.reset(eps[:2])
+    obs = env.step([1, STOP])
+    assert obs.done.tolist() == [False, True]
+    for _ in range(3):  # A-B-A-B-A: bouncing, limit 4 actions
+        back = obs.cand_viewpoint[0].index(vid("A")) + 1 if vid("A") in obs.cand_viewpoint[0] else 1
+        obs = env.step([back, 1])
+    assert obs.done.tolist() == [True, True]
+    res = env.results()
+    assert len(res[0]["trajectory"]) == 5 and len(res[1]["trajectory"]) == 1
+
+
+def test_invalid_action_is_rejected(env: PanoramicEnv) -> None:
+    env.reset(env.dataset.splits["val_seen"][:1])
+    with pytest.raises(ValueError, match="out of range 0..1"):
+        env.step([2])
+    with pytest.raises(ValueError, match="got 2 actions for a batch of 1"):
+        env.step([0, 0])
+
+
+def test_free_mode_start_override(env: PanoramicEnv) -> None:
+    obs = env.reset(env.dataset.splits["val_seen"][:1], starts=[vid("C")], headings=[0.0])
+    assert obs.viewpoint == [vid("C")] and sorted(obs.cand_viewpoint[0]) == sorted([vid("B"), vid("D")])
+    with pytest.raises(ValueError, match="not an included viewpoint"):
+        env.reset(env.dataset.splits["val_seen"][:1], starts=["0" * 32])
+
+
+def test_tiny_world_oracle_succeeds_everywhere(tiny_world: Path) -> None:
+    from rcm_sim_node.baselines import run_oracle
+    from rcm_sim_node.metrics import evaluate, parse_results
+    ds = R2RDataset(tiny_world, ("train", "val_unseen"))
+    env = PanoramicEnv(ds)
+    for split in ("train", "val_unseen"):
+        summary, _ = evaluate(parse_results(None, run_oracle(env, ds.splits[split])), ds, split)
+        assert summary["success"] == 1.0 and summary["spl"] == pytest.approx(1.0)
+        assert summary["ndtw"] == pytest.approx(1.0)
+    scan = ds.splits["train"][0].scan
+    assert env.candidates(scan, 0) is env.candidates(scan, 0)  # computed once per (scan, viewpoint)

@@ -1,0 +1,58 @@
+"""The `ros2 run PKG EXE` contract without ros2cli (ROS2_NOTES.md): for the venv install and a colcon build,
+ament_index finds each package and exactly one executable per name sits in <prefix>/lib/<pkg>/ and runs."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+EXECUTABLES = {
+    "rcm_interfaces_py": set(),
+    "rcm_sim_node": {"rcm_world", "rcm_eval", "rcm_baselines"},
+    "rcm_navigator_node": set(),
+    "rcm_critic_node": set(),
+    "rcm_trainer": set(),
+}
+
+
+def _check_prefix(prefix: Path) -> None:
+    code = ("import sys, ament_index_python as a\n"
+            "for p in sys.argv[1:]: print(p, a.get_package_prefix(p), a.get_package_share_directory(p))")
+    env = {**os.environ, "AMENT_PREFIX_PATH": f"{prefix}{os.pathsep}{os.environ.get('AMENT_PREFIX_PATH', '')}"}
+    out = subprocess.run([sys.executable, "-c", code, *EXECUTABLES], env=env, capture_output=True, text=True,
+                         check=True).stdout.split("\n")
+    found = {line.split()[0]: line.split()[1:] for line in out if line}
+    for pkg, exes in EXECUTABLES.items():
+        pfx, share = found[pkg]
+        assert Path(pfx).resolve() == prefix.resolve(), pkg
+        assert (Path(share) / "package.xml").is_file()
+        lib = prefix / "lib" / pkg
+        present = {f.name for f in lib.iterdir() if f.is_file() and os.access(f, os.X_OK)} if lib.is_dir() else set()
+        assert present == exes, pkg
+        for exe in exes:  # each resolves to exactly one file and runs
+            run = subprocess.run([str(lib / exe), "--help"], env=env, capture_output=True, text=True, timeout=60)
+            assert run.returncode == 0 and "usage" in run.stdout.lower(), (exe, run.stderr)
+
+
+def test_venv_install_layout() -> None:
+    prefix = Path(sys.prefix)
+    if not (prefix / "share" / "ament_index" / "resource_index" / "packages" / "rcm_sim_node").exists():
+        pytest.fail("the workspace packages are not installed in this interpreter's prefix: run `make install`")
+    _check_prefix(prefix)
+
+
+def test_colcon_build_layout(tmp_path: Path) -> None:
+    colcon = shutil.which("colcon") or str(Path(sys.executable).parent / "colcon")
+    build, install = tmp_path / "build", tmp_path / "install"
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    run = subprocess.run([colcon, "--log-base", str(tmp_path / "log"), "build", "--base-paths", str(ROOT / "src"),
+                          "--build-base", str(build), "--install-base", str(install), "--merge-install"],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr
+    _check_prefix(install)

@@ -1,0 +1,146 @@
+"""The procedural world: determinism, R2R-like statistics, splits, features and instructions."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rcm_sim_node.dataset import R2RDataset
+from rcm_sim_node.world.generate import PRESETS, generate
+from rcm_sim_node.world.language import path_events, write_instructions
+from rcm_sim_node.world.layout import build_house
+from rcm_sim_node.world.render import SEMANTIC_DIM, FeatureEncoder, RenderConfig, semantic_panorama
+
+
+@pytest.fixture(scope="module")
+def default_world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    """The default preset's houses, paths and instructions; features at D = 16 to keep it quick."""
+    preset = replace(PRESETS["default"], render=replace(PRESETS["default"].render, feature_dim=16))
+    out = tmp_path_factory.mktemp("default16")
+    return out, generate(out, preset, seed=0, verbose=False)
+
+
+def _digest(folder: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file() and p.name != "stats.json":
+            h.update(p.name.encode() + p.read_bytes())
+    return h.hexdigest()
+
+
+def test_generation_is_deterministic_in_the_seed(tmp_path: Path, tiny_world: Path) -> None:
+    generate(tmp_path / "a", PRESETS["tiny"], seed=0, verbose=False)
+    generate(tmp_path / "b", PRESETS["tiny"], seed=1, verbose=False)
+    assert _digest(tmp_path / "a") == _digest(tiny_world)
+    assert _digest(tmp_path / "b") != _digest(tiny_world)
+
+
+def test_default_world_statistics_are_r2r_like(default_world: tuple[Path, dict]) -> None:
+    _, s = default_world
+    lo, hi = s["viewpoints_per_house_range"]
+    assert 40 <= lo and hi <= 120
+    assert 3.0 <= s["mean_degree"] <= 5.0
+    assert 1.5 <= s["edge_length_m"] <= 2.5
+    assert s["region_types"] >= 15 and s["object_categories"] >= 40
+    assert s["two_floor_houses"] >= 3 and s["regions"]["stairs"] == s["two_floor_houses"]
+    assert s["excluded_viewpoints"] >= s["houses"]
+    assert 4 <= s["path_edges"] <= 7 and 5 <= s["path_length_m"] <= 20
+    assert 20 <= s["words_per_instruction"] <= 35
+    assert s["vocab_all"] >= 600
+
+
+def test_splits_paths_and_houses(default_world: tuple[Path, dict]) -> None:
+    root, _ = default_world
+    ds = R2RDataset(root, ("train", "val_seen", "val_unseen", "test"), load_features=False)
+    data = {s: json.loads((root / f"R2R_{s}.json").read_text()) for s in ds.splits}
+    scans = {s: {r["scan"] for r in d} for s, d in data.items()}
+    assert scans["val_seen"] <= scans["train"]
+    assert not scans["train"] & scans["val_unseen"] and not scans["train"] & scans["test"]
+    assert not scans["val_unseen"] & scans["test"]
+    train_pairs = {(r["path"][0], r["path"][-1]) for r in data["train"]}
+    assert not train_pairs & {(r["path"][0], r["path"][-1]) for r in data["val_seen"]}
+    for recs in data.values():
+        for r in recs:
+            g = ds.graph(r["scan"])
+            a, b = g.index[r["path"][0]], g.index[r["path"][-1]]
+            assert 4 <= len(r["path"]) - 1 <= 7 and 5.0 <= r["distance"] <= 20.0
+            assert g.distances[a, b] == pytest.approx(r["distance"], abs=1e-3)
+            assert len(g.shortest_path(a, b)) == len(r["path"])  # a shortest path
+            assert len(r["instructions"]) == 3 and len(set(r["instructions"])) >= 2
+            assert 0 <= r["heading"] < 2 * math.pi
+
+
+def test_connectivity_files_have_excluded_entries_and_symmetric_edges(tiny_world: Path) -> None:
+    scan = (tiny_world / "connectivity" / "scans.txt").read_text().split()[0]
+    data = json.loads((tiny_world / "connectivity" / f"{scan}_connectivity.json").read_text())
+    assert any(not e["included"] for e in data)
+    assert all(len(e["image_id"]) == 32 and len(e["pose"]) == 16 for e in data)
+    for i, e in enumerate(data):
+        for j, u in enumerate(e["unobstructed"]):
+            assert u == data[j]["unobstructed"][i]
+
+
+def test_instructions_follow_the_path() -> None:
+    house = build_house("h", np.random.default_rng(3))
+    rng = np.random.default_rng(0)
+    nb = house.neighbors()
+    start = next(v.idx for v in house.viewpoints if v.included and v.door < 0 and len(nb[v.idx]) >= 2)
+    first = nb[start][0]
+    # face the first move exactly, then make it the first move of two different paths
+    dx, dy = (house.viewpoints[first].position - house.viewpoints[start].position)[:2]
+    heading = math.atan2(dx, dy)
+    events = path_events(house, [start, first], heading)
+    assert events[0].kind == "start_turn" and events[0].detail == "straight"
+    events = path_events(house, [start, first], heading + math.pi / 2)  # the move is then 90 deg to the left
+    assert events[0].detail == "left"
+    assert events[-1].kind == "stop"
+    texts = write_instructions(house, [start, first], heading + math.pi / 2, rng)
+    assert len(set(texts)) == 3
+    assert sum("left" in t.lower() or "u-turn" in t.lower() for t in texts) >= 2
+
+
+def test_stairs_are_described() -> None:
+    for seed in range(40):
+        house = build_house("h", np.random.default_rng(seed))
+        if house.floors == 2:
+            break
+    stair = [v.idx for v in house.viewpoints if v.stair]
+    base = next(v.idx for v in house.viewpoints if v.room == house.stairs_room and not v.stair and v.door < 0)
+    events = path_events(house, [base] + stair, 0.0)
+    assert any(e.kind == "stairs" and e.detail == "up" for e in events)
+
+
+def test_unseen_houses_look_different_than_view_noise() -> None:
+    cfg = RenderConfig(feature_dim=64)
+    enc = FeatureEncoder(cfg)
+    house = build_house("h", np.random.default_rng(1))
+    sem = semantic_panorama(house, 0).reshape(-1, SEMANTIC_DIM)
+    style_a, style_b = enc.house_style(np.random.default_rng(10)), enc.house_style(np.random.default_rng(11))
+    a1 = enc(sem, np.random.default_rng(0), style_a)
+    a2 = enc(sem, np.random.default_rng(1), style_a)
+    b1 = enc(sem, np.random.default_rng(0), style_b)
+    noise = np.linalg.norm(a1 - a2)
+    assert np.linalg.norm(a1 - b1) > 2 * noise > 0
+    assert (a1 >= 0).all() and a1.dtype == np.float32
+
+
+def test_features_tell_views_apart(tiny_world: Path) -> None:
+    ds = R2RDataset(tiny_world, ("train",))
+    f = ds.features.reshape(-1, ds.feature_dim)
+    assert ds.feature_dim == PRESETS["tiny"].render.feature_dim
+    assert np.isfinite(f).all() and f.std(0).mean() > 0.01
+    pano = ds.features[0]
+    assert np.linalg.norm(pano[12] - pano[18]) > 0  # opposite views differ
+
+
+def test_cli_rejects_bad_dimension_cleanly(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    run = subprocess.run([sys.executable, "-m", "rcm_sim_node.world.generate", "--preset", "tiny", "--out",
+                          str(tmp_path), "--feature-dim", "0"], capture_output=True, text=True)
+    assert run.returncode == 2 and "Traceback" not in run.stderr and "--feature-dim 0" in run.stderr
