@@ -1,0 +1,96 @@
+"""Tokenizer and vocabulary of instructions (built from the train split), and optional GloVe vectors.
+
+Special tokens: `<PAD>` = 0, `<UNK>` = 1, `<BOS>` = 2, `<EOS>` = 3. Instructions are truncated to 80
+tokens (RCM), `<EOS>` included. The vocabulary travels inside checkpoints, so a model always reads
+instructions the way it was trained to.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+PAD, UNK, BOS, EOS = 0, 1, 2, 3
+SPECIALS = ("<PAD>", "<UNK>", "<BOS>", "<EOS>")
+MAX_INSTRUCTION_TOKENS = 80
+_TOKEN = re.compile(r"[a-z0-9]+(?:['-][a-z0-9]+)*|[.,!?;]")
+
+
+def tokenize(text: str) -> list[str]:
+    """Lower-case words and punctuation; other characters (control, non-ASCII symbols) are dropped."""
+    return _TOKEN.findall(text.lower())
+
+
+class Vocabulary:
+    def __init__(self, words: Iterable[str]) -> None:
+        words = list(words)
+        if tuple(words[:4]) != SPECIALS:
+            raise ValueError(f"a vocabulary must start with {SPECIALS}")
+        if len(set(words)) != len(words):
+            raise ValueError("duplicate words in the vocabulary")
+        self.words = words
+        self.index = {w: i for i, w in enumerate(words)}
+
+    @classmethod
+    def build(cls, texts: Iterable[str], min_count: int = 5) -> Vocabulary:
+        counts = Counter(t for text in texts for t in tokenize(text))
+        kept = sorted(w for w, c in counts.items() if c >= min_count)
+        return cls(list(SPECIALS) + kept)
+
+    def __len__(self) -> int:
+        return len(self.words)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Vocabulary) and self.words == other.words
+
+    def encode(self, text: str, max_len: int = MAX_INSTRUCTION_TOKENS) -> list[int]:
+        """Token ids ending with <EOS>, at most `max_len` long in all."""
+        ids = [self.index.get(t, UNK) for t in tokenize(text)][: max_len - 1]
+        return ids + [EOS]
+
+    def decode(self, ids: Iterable[int]) -> str:
+        out = []
+        for i in ids:
+            if i == EOS:
+                break
+            if i not in (PAD, BOS):
+                out.append(self.words[i] if 0 <= i < len(self.words) else "<UNK>")
+        return " ".join(out)
+
+    def batch(self, texts: list[str], max_len: int = MAX_INSTRUCTION_TOKENS) -> tuple[np.ndarray, np.ndarray]:
+        """[B, L] int64 ids (PAD-padded) and their lengths."""
+        enc = [self.encode(t, max_len) for t in texts]
+        lengths = np.array([len(e) for e in enc], np.int64)
+        out = np.full((len(enc), int(lengths.max(initial=1))), PAD, np.int64)
+        for i, e in enumerate(enc):
+            out[i, : len(e)] = e
+        return out, lengths
+
+
+def load_glove(path: Path, vocab: Vocabulary, dim: int) -> np.ndarray:
+    """[len(vocab), dim] initial embedding from a GloVe text file; words it lacks keep a small random init."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: GloVe file not found")
+    rng = np.random.default_rng(0)
+    table = rng.normal(0, 0.1, (len(vocab), dim)).astype(np.float32)
+    table[PAD] = 0
+    found = 0
+    with path.open("r", encoding="utf-8", errors="strict") as f:
+        for lineno, line in enumerate(f, 1):
+            parts = line.rstrip("\n").split(" ")
+            if len(parts) != dim + 1:
+                raise ValueError(f"{path}: line {lineno}: expected a word and {dim} numbers, got {len(parts) - 1}")
+            if parts[0] in vocab.index:
+                try:
+                    table[vocab.index[parts[0]]] = np.array(parts[1:], np.float32)
+                except ValueError:
+                    raise ValueError(f"{path}: line {lineno}: a vector entry is not a number") from None
+                found += 1
+    if found == 0:
+        raise ValueError(f"{path}: no word of the vocabulary has a vector")
+    return table
