@@ -11,6 +11,5 @@ ament_setup(
     "rcm_critic_node",
     "Matching critic (speaker) of RCM and the critic node",
     scripts={
-
     },
 )

@@ -11,6 +11,5 @@ ament_setup(
     "rcm_interfaces_py",
     "Message types, codecs, topic names and QoS of the RCM navigation stack",
     scripts={
-
     },
 )

@@ -11,6 +11,5 @@ ament_setup(
     "rcm_navigator_node",
     "Reasoning navigator policy of RCM and the navigator node",
     scripts={
-
     },
 )

@@ -11,6 +11,6 @@ ament_setup(
     "rcm_trainer",
     "Offline trainer for RCM + SIL: critic pre-training, SL, RL, SIL, evaluation and ablations",
     scripts={
-
+        "rcm_train": "rcm_trainer.cli:main",
     },
 )

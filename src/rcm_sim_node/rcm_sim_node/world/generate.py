@@ -38,6 +38,16 @@ _BASE62 = "0123456789ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz"
 
 
 @dataclass(frozen=True)
+class PathLimits:
+    """R2R's path shape: shortest paths of 4-7 edges and 5-20 m."""
+
+    min_edges: int = 4
+    max_edges: int = 7
+    min_length: float = 5.0
+    max_length: float = 20.0
+
+
+@dataclass(frozen=True)
 class WorldPreset:
     name: str
     train_houses: int
@@ -90,7 +100,7 @@ def connectivity_records(house: House) -> list[ViewpointRecord]:
     return out
 
 
-def sample_paths(graph: NavGraph, rng: np.random.Generator, count: int, preset: WorldPreset,
+def sample_paths(graph: NavGraph, rng: np.random.Generator, count: int, preset: WorldPreset | PathLimits,
                  taken: set[tuple[int, int]]) -> list[tuple[list[int], float]]:
     """`count` shortest paths (graph indices) with 4-7 edges and 5-20 m, never reusing a (start, goal)."""
     dist = graph.distances

@@ -1,0 +1,209 @@
+"""`rcm_train`: the offline trainer's command line.
+
+    rcm_train pipeline --seeds 0 1 2 --results results     # the paper's tables, plots, findings
+    rcm_train critic --save runs/x/critic.pt                # stage by stage
+    rcm_train supervised --policy rcm [--critic C --augment] --save runs/x/sl.pt
+    rcm_train rl --init runs/x/sl.pt --critic C --save runs/x/rl.pt [--set rl.intrinsic=false]
+    rcm_train sil --init runs/x/rl.pt --critic C --split train --save runs/x/sil.pt
+    rcm_train evaluate --checkpoint runs/x/rl.pt --split val_unseen [--mode greedy|sample|beam --critic C]
+
+Options shared by all: --config YAML, --set stage.key=value (repeatable), --data, --out, --seed,
+--device. Under `torchrun --nproc_per_node N` the stages train data-parallel (gloo on CPU, nccl on GPU).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from rcm_navigator_node.checkpoint import CheckpointError
+from rcm_sim_node.errors import DataError
+from rcm_sim_node.metrics import evaluate, format_table, parse_results
+
+from .config import load_config
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rcm_train", description="Offline trainer for RCM + SIL.",
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    def add(name: str, help_: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_)
+        p.add_argument("--config", type=Path)
+        p.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=VALUE")
+        p.add_argument("--data")
+        p.add_argument("--out")
+        p.add_argument("--seed", type=int)
+        p.add_argument("--device")
+        return p
+
+    p = add("pipeline", "all stages for each seed, then tables, findings and plots")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--results", type=Path, default=Path("results"))
+    p = add("critic", "pre-train the matching critic")
+    p.add_argument("--save", type=Path, required=True)
+    p = add("supervised", "supervised warm start")
+    p.add_argument("--policy", choices=("rcm", "seq2seq"), default="rcm")
+    p.add_argument("--critic", type=Path, help="critic checkpoint for speaker augmentation")
+    p.add_argument("--save", type=Path, required=True)
+    for name, help_ in (("rl", "REINFORCE with extrinsic + intrinsic reward"), ("sil", "self-supervised imitation")):
+        p = add(name, help_)
+        p.add_argument("--init", type=Path, required=True)
+        p.add_argument("--critic", type=Path, required=True)
+        p.add_argument("--save", type=Path, required=True)
+        if name == "sil":
+            p.add_argument("--split", default="train")
+    p = add("evaluate", "evaluate a navigator checkpoint")
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--split", default="val_unseen")
+    p.add_argument("--mode", choices=("greedy", "sample", "beam"), default="greedy")
+    p.add_argument("--critic", type=Path, help="needed for --mode beam")
+    p.add_argument("--results-file", type=Path, help="write the trajectories (R2R submission format)")
+    return ap
+
+
+def _config(args: argparse.Namespace):
+    sets = list(args.set)
+    for key in ("data", "out", "seed", "device"):
+        if getattr(args, key) is not None:
+            sets.append(f"common.{key}={getattr(args, key)}")
+    return load_config(args.config, sets)
+
+
+def _init_distributed() -> None:
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not dist.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        dist.init_process_group(backend)
+        if backend == "nccl":
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        cfg = _config(args)
+        _init_distributed()
+        return _run(args, cfg)
+    except (ValueError, DataError, CheckpointError, OSError) as e:
+        print(f"rcm_train: {e}", file=sys.stderr)
+        return 1
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def _run(args: argparse.Namespace, cfg) -> int:
+    from .context import Context
+
+    if args.command == "pipeline":
+        return run_pipeline(cfg, args.seeds, args.results, argv_text=" ".join(shlex.quote(a) for a in sys.argv))
+    ctx = Context.create(cfg)
+    if args.command == "critic":
+        from .critic_stage import pretrain_critic
+        critic, info = pretrain_critic(ctx)
+        ctx.save(args.save, "critic", critic, info)
+        print(json.dumps(info))
+    elif args.command == "supervised":
+        from .augment import augmented_episodes
+        from .supervised import train_supervised
+        extra = augmented_episodes(ctx, ctx.load_critic(args.critic)) if args.critic else []
+        model = ctx.new_navigator(cross_modal=args.policy == "rcm")
+        result = train_supervised(ctx, model, "supervised", extra)
+        ctx.save(args.save, "navigator", model, {"best_spl": result.best_score})
+        print(json.dumps({"best_spl": result.best_score, "iterations": result.iterations}))
+    elif args.command == "rl":
+        from .reinforce import train_rl
+        model = ctx.load_navigator(args.init)
+        critic = ctx.load_critic(args.critic)
+        result = train_rl(ctx, model, critic, "rl")
+        ctx.save(args.save, "navigator", model, {"best_spl": result.best_score})
+        print(json.dumps({"best_spl": result.best_score, "iterations": result.iterations}))
+    elif args.command == "sil":
+        from .sil import train_sil
+        model = ctx.load_navigator(args.init)
+        critic = ctx.load_critic(args.critic)
+        result, info = train_sil(ctx, model, critic, "sil", args.split)
+        ctx.save(args.save, "navigator", model, {"best_spl": result.best_score, **info})
+        print(json.dumps({"best_spl": result.best_score, **info}))
+    elif args.command == "evaluate":
+        model = ctx.load_navigator(args.checkpoint)
+        if args.mode == "beam":
+            from .beam import beam_search
+            if args.critic is None:
+                raise ValueError("--mode beam needs --critic")
+            results = beam_search(ctx, model, ctx.load_critic(args.critic), ctx.dataset.splits[args.split])
+        else:
+            _, results = ctx.evaluate_navigator(model, args.split, args.mode, episodes=ctx.dataset.splits[args.split])
+        summary, _ = evaluate(parse_results(None, results), ctx.dataset, args.split)
+        print(format_table({f"{args.checkpoint.name} ({args.mode})": summary}, title=args.split))
+        if args.results_file:
+            args.results_file.write_text(json.dumps(results))
+    return 0
+
+
+def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") -> int:
+    from .pipeline import run_seed
+    from .report import write_tables
+
+    t0 = time.perf_counter()
+    base = Path(cfg.common.out)
+    done = [run_seed(cfg, s, base) for s in seeds]
+    total = time.perf_counter() - t0
+    commands = [f"make world  # rcm_world --preset default --out {cfg.common.data}", argv_text or "rcm_train pipeline"]
+    report = write_tables(done, results_dir, commands)
+    make_plots(cfg, seeds[0], base, results_dir)
+    (results_dir / "pipeline_time.json").write_text(json.dumps({"seeds": seeds, "wall_seconds": total}))
+    print((results_dir / "tables.md").read_text())
+    print(f"pipeline wall time: {total:.0f} s for {len(seeds)} seeds")
+    return 0 if report else 1
+
+
+def make_plots(cfg, seed: int, base: Path, results_dir: Path) -> None:
+    import copy
+
+    from .context import Context
+    from .critic_stage import critic_scores
+    from .plots import episode_drawings, reward_histogram, training_curves
+
+    run = base / f"seed{seed}"
+    cfg = copy.deepcopy(cfg)
+    cfg.common.seed, cfg.common.out = seed, str(run)
+    ctx = Context.create(cfg)
+    training_curves(run, results_dir / "training_curves.png")
+    model, critic = ctx.load_navigator(run / "rl_rcm.pt"), ctx.load_critic(run / "critic.pt")
+    from rcm_navigator_node.agent import NavigatorAgent
+    agent = NavigatorAgent(model, ctx.vocab, ctx.device)
+    model.eval()
+    hist = {}
+    for split in ("val_seen", "val_unseen"):
+        eps = ctx.dataset.splits[split]
+        rewards, results = [], []
+        with torch.no_grad():
+            for i in range(0, len(eps), 128):
+                ro = agent.rollout(ctx.env, eps[i:i + 128], "greedy", record_critic=True)
+                rewards.append(critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in eps[i:i + 128]]))
+                results += ro.results
+        _, scores = evaluate(parse_results(None, results), ctx.dataset, split)
+        hist[split] = (torch.cat(rewards).cpu().numpy(), np.array([s.success > 0 for s in scores]))
+        if split == "val_unseen":
+            by_id = {s.instr_id: s.as_dict() for s in scores}
+            traj = {r["instr_id"]: [t[0] for t in r["trajectory"]] for r in results}
+            ok = [e for e in eps if by_id[e.instr_id]["success"]][:2]
+            bad = [e for e in eps if not by_id[e.instr_id]["success"]][:2]
+            episode_drawings(ctx.dataset, ok + bad, traj, by_id, results_dir / "episodes_val_unseen.png",
+                             Path(cfg.common.data) / "scenes")
+    reward_histogram(hist, results_dir / "intrinsic_reward_histogram.png")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

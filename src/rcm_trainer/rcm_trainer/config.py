@@ -1,0 +1,158 @@
+"""Configuration of the offline trainer: one dataclass per stage, defaults in one place.
+
+Defaults follow the paper (R2R_REFERENCE.md section 5) where it gives a value; iteration counts are
+sized so the whole pipeline on the default world runs on 2 CPU cores in about an hour. A YAML file
+(`config/train.yaml`, same keys) and `--set stage.key=value` on the command line override them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+@dataclass
+class CommonConfig:
+    data: str = "data/default"
+    out: str = "runs/default"
+    seed: int = 0
+    device: str = "auto"  # auto: CUDA when present, else CPU
+    threads: int = 2
+    batch_size: int = 64
+    max_steps: int = 10
+    min_word_count: int = 5
+    glove: str = ""  # optional GloVe text file for the navigator's word embedding
+    weight_decay: float = 5e-4  # L2, Adam
+    eval_every: int = 25
+    select_split: str = "val_unseen"  # early stopping / model selection split
+    progress: bool = True
+
+
+@dataclass
+class ModelConfig:
+    """Sizes of the navigator and the critic (the paper's appendix values)."""
+
+    embedding_dim: int = 300
+    hidden: int = 512  # language LSTM, trajectory LSTM, critic decoder
+    history_attention_dim: int = 256
+    text_attention_dim: int = 512
+    visual_attention_dim: int = 256
+    action_dim: int = 256
+    dropout: float = 0.5
+
+
+@dataclass
+class CriticStageConfig:
+    iterations: int = 100
+    lr: float = 1e-4
+    patience: int = 4  # evaluations without a better validation perplexity before stopping
+
+
+@dataclass
+class AugmentConfig:
+    enabled: bool = True
+    paths_per_house: int = 24  # extra shortest paths sampled per train house
+    sample: bool = False  # greedy speech by default
+
+
+@dataclass
+class SupervisedConfig:
+    iterations: int = 100
+    lr: float = 1e-4
+    patience: int = 4
+
+
+@dataclass
+class RLConfig:
+    iterations: int = 60
+    # The paper uses 1e-5 over many thousands of iterations; the one-hour budget allows ~60, so the
+    # default is raised to 1e-4 (a documented deviation; set rl.lr=1e-5 for the published value).
+    lr: float = 1e-4
+    gamma: float = 0.95
+    delta: float = 2.0  # weight of the intrinsic reward
+    success_distance: float = 3.0  # r_T = [D(s_T) <= 3 m]
+    extrinsic: bool = True
+    intrinsic: bool = True
+    baseline: bool = True  # subtract the batch mean of A_t per step (variance reduction; documented)
+    sl_weight: float = 0.0  # mix in the supervised loss (0 = pure REINFORCE as published)
+    entropy_weight: float = 0.0
+    patience: int = 4
+
+
+@dataclass
+class SILConfig:
+    iterations: int = 30
+    lr: float = 1e-4  # the paper's 1e-5 raised for the same budget reason as rl.lr
+    samples: int = 10  # trajectories sampled per instruction
+    explore_split: str = "train"  # "train" = SIL (train); val_unseen / test = SIL (unseen)
+    explore_limit: int = 384  # instructions explored (0 = all of the split)
+    patience: int = 4
+
+
+@dataclass
+class InferenceConfig:
+    beam_size: int = 5
+    speaker_weight: float = 0.95  # Speaker-Follower re-ranking: lambda log p_S + (1 - lambda) log p_F
+
+
+@dataclass
+class TrainConfig:
+    common: CommonConfig = field(default_factory=CommonConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    critic: CriticStageConfig = field(default_factory=CriticStageConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    supervised: SupervisedConfig = field(default_factory=SupervisedConfig)
+    rl: RLConfig = field(default_factory=RLConfig)
+    sil: SILConfig = field(default_factory=SILConfig)
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _coerce(value: str, like: Any) -> Any:
+    if isinstance(like, bool):
+        if value.lower() in ("1", "true", "yes", "on"):
+            return True
+        if value.lower() in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"expected a boolean, got {value!r}")
+    return type(like)(value)
+
+
+def apply_overrides(cfg: TrainConfig, data: dict | None = None, sets: list[str] | None = None,
+                    source: str = "--set") -> TrainConfig:
+    """Apply a nested dict (from YAML) and `stage.key=value` strings; unknown keys are errors."""
+    for stage, values in (data or {}).items():
+        if not hasattr(cfg, stage) or not isinstance(values, dict):
+            raise ValueError(f"{source}: unknown stage {stage!r}")
+        for key, val in values.items():
+            section = getattr(cfg, stage)
+            if not hasattr(section, key):
+                raise ValueError(f"{source}: unknown key {stage}.{key}")
+            setattr(section, key, val)
+    for item in sets or []:
+        name, sep, value = item.partition("=")
+        stage, _, key = name.partition(".")
+        if not sep or not hasattr(cfg, stage) or not hasattr(getattr(cfg, stage), key):
+            raise ValueError(f"{source} {item!r}: expected stage.key=value with a known stage and key")
+        section = getattr(cfg, stage)
+        try:
+            setattr(section, key, _coerce(value, getattr(section, key)))
+        except ValueError as e:
+            raise ValueError(f"{source} {item!r}: {e}") from None
+    return cfg
+
+
+def load_config(path: Path | None = None, sets: list[str] | None = None) -> TrainConfig:
+    data = None
+    if path is not None:
+        try:
+            data = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as e:
+            raise ValueError(f"{path}: cannot read the config ({e})") from None
+    return apply_overrides(TrainConfig(), data, sets, source=str(path) if path else "--set")

@@ -1,0 +1,248 @@
+"""What every training stage shares: data, environment, vocabulary, device, seeding, distributed
+ranks, logging, model factories, evaluation and the generic fit loop (early stopping, resume).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from rcm_critic_node.speaker import CriticConfig, MatchingCritic
+from rcm_navigator_node.agent import NavigatorAgent
+from rcm_navigator_node.checkpoint import load_model, save_checkpoint
+from rcm_navigator_node.language import Vocabulary, load_glove
+from rcm_navigator_node.model import Navigator, NavigatorConfig
+from rcm_sim_node.dataset import Episode, R2RDataset
+from rcm_sim_node.env import PanoramicEnv
+from rcm_sim_node.metrics import evaluate, parse_results
+
+from .config import TrainConfig
+
+SPLITS = ("train", "val_seen", "val_unseen", "test")
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+@dataclass
+class Context:
+    cfg: TrainConfig
+    dataset: R2RDataset
+    env: PanoramicEnv
+    vocab: Vocabulary
+    device: torch.device
+    out: Path
+    rank: int = 0
+    world_size: int = 1
+    log_files: dict[str, Path] = field(default_factory=dict)
+
+    @classmethod
+    def create(cls, cfg: TrainConfig, dataset: R2RDataset | None = None) -> Context:
+        c = cfg.common
+        torch.set_num_threads(max(1, c.threads))
+        rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
+        seed_everything(c.seed)
+        ds = dataset or R2RDataset(Path(c.data), SPLITS)
+        vocab = Vocabulary.build([e.instruction for e in ds.splits["train"]], c.min_word_count)
+        out = Path(c.out)
+        out.mkdir(parents=True, exist_ok=True)
+        return cls(cfg, ds, PanoramicEnv(ds, c.max_steps), vocab, pick_device(c.device), out, rank, world)
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    def rng(self, stage: str) -> np.random.Generator:
+        """Per-stage, per-rank stream: ranks draw different batches, reruns draw the same."""
+        return np.random.default_rng([self.cfg.common.seed, self.rank, sum(map(ord, stage))])
+
+    def log(self, stage: str, record: dict) -> None:
+        if not self.is_main:
+            return
+        path = self.log_files.setdefault(stage, self.out / f"{stage}.log.jsonl")
+        with path.open("a") as f:
+            f.write(json.dumps({"time": time.time(), **record}) + "\n")
+
+    # ------------------------------------------------------------- models
+    def new_navigator(self, cross_modal: bool = True) -> Navigator:
+        m = self.cfg.model
+        cfg = NavigatorConfig(len(self.vocab), self.dataset.feature_dim, m.embedding_dim, m.hidden, m.hidden,
+                              m.history_attention_dim, m.text_attention_dim, m.visual_attention_dim, m.action_dim,
+                              m.dropout, cross_modal=cross_modal)
+        model = Navigator(cfg)
+        if self.cfg.common.glove:
+            table = load_glove(Path(self.cfg.common.glove), self.vocab, cfg.embedding_dim)
+            model.encoder.embedding.weight.data.copy_(torch.from_numpy(table))
+        return model.to(self.device)
+
+    def new_critic(self) -> MatchingCritic:
+        m = self.cfg.model
+        cfg = CriticConfig(len(self.vocab), self.dataset.feature_dim, m.embedding_dim, m.hidden,
+                           m.history_attention_dim, m.hidden, m.hidden, m.dropout)
+        return MatchingCritic(cfg).to(self.device)
+
+    def load_navigator(self, path: Path) -> Navigator:
+        model, _, _ = load_model(path, "navigator", Navigator, NavigatorConfig, self.dataset.feature_dim, self.vocab)
+        return model.to(self.device)
+
+    def load_critic(self, path: Path) -> MatchingCritic:
+        model, _, _ = load_model(path, "critic", MatchingCritic, CriticConfig, self.dataset.feature_dim, self.vocab)
+        return model.to(self.device)
+
+    def save(self, path: Path, kind: str, model: torch.nn.Module, extra: dict | None = None) -> None:
+        if self.is_main:
+            save_checkpoint(path, kind, model, model.cfg, self.vocab, extra)
+
+    def optimizer(self, model: torch.nn.Module, lr: float) -> torch.optim.Optimizer:
+        # Adam with L2 weight decay 5e-4 (the paper's optimiser)
+        return torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=lr,
+                                weight_decay=self.cfg.common.weight_decay)
+
+    # --------------------------------------------------------- evaluation
+    def evaluate_navigator(self, model: Navigator, split: str, mode: str = "greedy",
+                           episodes: list[Episode] | None = None) -> tuple[dict, list[dict]]:
+        agent = NavigatorAgent(model, self.vocab, self.device)
+        eps = episodes if episodes is not None else self.dataset.splits[split]
+        results: list[dict] = []
+        was_training = model.training
+        model.eval()
+        gen = torch.Generator().manual_seed(self.cfg.common.seed)
+        with torch.no_grad():
+            for i in range(0, len(eps), 128):
+                results += agent.rollout(self.env, eps[i:i + 128], mode, generator=gen).results
+        model.train(was_training)
+        if episodes is not None:
+            return {}, results
+        summary, _ = evaluate(parse_results(None, results), self.dataset, split)
+        return summary, results
+
+
+def batches(items: list, batch_size: int, rng: np.random.Generator) -> Iterator[list]:
+    """Endless shuffled batches (each epoch a new permutation)."""
+    if not items:
+        raise ValueError("no training items")
+    while True:
+        order = rng.permutation(len(items))
+        for i in range(0, len(order) - batch_size + 1 if len(order) >= batch_size else 1, batch_size):
+            yield [items[j] for j in order[i:i + batch_size]]
+
+
+def sync_gradients(model: torch.nn.Module, world_size: int) -> None:
+    """Data-parallel step: average gradients over ranks (torch.distributed all-reduce, as DDP does)."""
+    if world_size <= 1:
+        return
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    flat = torch.cat([g.reshape(-1) for g in grads])
+    dist.all_reduce(flat)
+    flat /= world_size
+    offset = 0
+    for g in grads:
+        g.copy_(flat[offset:offset + g.numel()].view_as(g))
+        offset += g.numel()
+
+
+def broadcast_parameters(model: torch.nn.Module, world_size: int) -> None:
+    if world_size > 1:
+        for p in model.state_dict().values():
+            dist.broadcast(p, 0)
+
+
+@dataclass
+class FitResult:
+    best_score: float
+    best_iteration: int
+    iterations: int
+    seconds: float
+    history: list[dict]
+
+
+def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations: int, patience: int,
+        step_loss: Callable[[int], tuple[torch.Tensor, dict]], score: Callable[[], dict] | None,
+        score_key: str, higher_is_better: bool = True, clip: float = 40.0) -> FitResult:
+    """Generic loop: Adam steps on `step_loss(it)`, evaluation every `eval_every` iterations with
+    early stopping on `score()[score_key]`, best weights restored at the end. The loop state is saved
+    at every evaluation (`<out>/<stage>.state.pt`) and resumed from when present."""
+    c = ctx.cfg.common
+    opt = ctx.optimizer(model, lr)
+    broadcast_parameters(model, ctx.world_size)
+    state_path = ctx.out / f"{stage}.state.pt"
+    start, best, best_it, bad, history = 0, -math.inf if higher_is_better else math.inf, 0, 0, []
+    best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    if state_path.exists():
+        saved = torch.load(state_path, map_location=ctx.device, weights_only=True)
+        model.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["optimizer"])
+        start, best, best_it, bad, history = saved["iteration"], saved["best"], saved["best_it"], saved["bad"], \
+            json.loads(saved["history"])
+        best_state = saved["best_state"]
+        torch.set_rng_state(saved["torch_rng"])
+    t0 = time.perf_counter()
+    better = (lambda a, b: a > b) if higher_is_better else (lambda a, b: a < b)
+    if score is not None and start == 0:  # the starting point competes too: a stage may only make it worse
+        model.eval()
+        val = score()
+        best = val[score_key]
+        history.append({"stage": stage, "iteration": 0, **{f"val_{k}": v for k, v in val.items()}})
+        ctx.log(stage, history[-1])
+    bar = _progress(ctx, stage, iterations, start)
+    it = start
+    for it in range(start, iterations):
+        model.train()
+        loss, info = step_loss(it)
+        opt.zero_grad()
+        loss.backward()
+        sync_gradients(model, ctx.world_size)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
+        opt.step()
+        rec = {"stage": stage, "iteration": it + 1, "loss": float(loss.detach()), **info}
+        if score is not None and ((it + 1) % c.eval_every == 0 or it + 1 == iterations):
+            val = score()
+            rec.update({f"val_{k}": v for k, v in val.items()})
+            if better(val[score_key], best):
+                best, best_it, bad = val[score_key], it + 1, 0
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            else:
+                bad += 1
+            history.append(rec)
+            if ctx.is_main:
+                torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "iteration": it + 1,
+                            "best": best, "best_it": best_it, "bad": bad, "history": json.dumps(history),
+                            "best_state": best_state, "torch_rng": torch.get_rng_state()}, state_path)
+        ctx.log(stage, rec)
+        if bar is not None:
+            bar.set_postfix(loss=f"{rec['loss']:.3f}", best=f"{best:.3f}" if math.isfinite(best) else "-")
+            bar.update(1)
+        if score is not None and bad >= patience:
+            break
+    if bar is not None:
+        bar.close()
+    if score is not None:
+        model.load_state_dict(best_state)
+    return FitResult(float(best), best_it, it + 1, time.perf_counter() - t0, history)
+
+
+def _progress(ctx: Context, stage: str, total: int, start: int):
+    if not (ctx.is_main and ctx.cfg.common.progress):
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, initial=start, desc=stage, leave=False, dynamic_ncols=True,
+                disable=not os.isatty(2) and os.environ.get("RCM_PROGRESS") != "1")

@@ -1,0 +1,141 @@
+"""The whole learning pipeline of one seed, and the paper's tables over several seeds.
+
+Per seed: critic pre-training -> speaker augmentation -> supervised warm starts (reasoning navigator
+with augmentation; seq2seq with and without) -> RL (RCM; - intrinsic; - cross-modal reasoning)
+-> SIL (train; unseen on val_unseen; unseen on test). Every model is evaluated greedily on val_seen,
+val_unseen and test; the Speaker-Follower model also with critic-reranked beam search. A finished
+stage is loaded from its checkpoint when the pipeline is run again (resumable).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from rcm_sim_node.baselines import run_random_walker
+from rcm_sim_node.metrics import evaluate, parse_results
+
+from .augment import augmented_episodes
+from .beam import beam_search
+from .config import TrainConfig
+from .context import Context
+from .critic_stage import pretrain_critic
+from .reinforce import train_rl
+from .sil import train_sil
+from .supervised import train_supervised
+
+EVAL_SPLITS = ("val_seen", "val_unseen", "test")
+ABLATION_ROWS = ("Speaker-Follower", "RCM + SIL (train)", "RCM", "- intrinsic reward", "- extrinsic reward (pure SL)",
+                 "- cross-modal reasoning", "RCM + SIL (unseen)")
+COMPARISON_ROWS = ("Random", "seq2seq", "Speaker-Follower", "+ beam search", "RCM", "RCM + SIL (train)",
+                   "RCM + SIL (unseen)")
+
+
+def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=print) -> dict:
+    cfg = copy.deepcopy(cfg)
+    cfg.common.seed = seed
+    cfg.common.out = str(base_out / f"seed{seed}")
+    ctx = Context.create(cfg, dataset)
+    timings: dict[str, float] = {}
+    rows: dict[str, dict] = {}
+    info: dict[str, dict] = {}
+
+    def timed(name: str, fn):
+        t = time.perf_counter()
+        out = fn()
+        timings[name] = time.perf_counter() - t
+        log(f"[seed {seed}] {name}: {timings[name]:.0f} s")
+        return out
+
+    def navigator(name: str, build, cross_modal: bool = True):
+        path = ctx.out / f"{name}.pt"
+        if path.exists():
+            return ctx.load_navigator(path)
+        model = build()
+        ctx.save(path, "navigator", model, {"stage": name, "seed": seed})
+        return model
+
+    critic_path = ctx.out / "critic.pt"
+    if critic_path.exists():
+        critic = ctx.load_critic(critic_path)
+        critic.eval()
+        for p in critic.parameters():
+            p.requires_grad_(False)
+    else:
+        critic, info["critic"] = timed("critic pre-training", lambda: pretrain_critic(ctx))
+        ctx.save(critic_path, "critic", critic, {"stage": "critic", "seed": seed})
+    aug = timed("speaker augmentation", lambda: augmented_episodes(ctx, critic))
+    info["augment"] = {"instructions": len(aug), "examples": [e.instruction for e in aug[:3]]}
+
+    def sl(name: str, cross_modal: bool, extra):
+        def build():
+            m = ctx.new_navigator(cross_modal)
+            info[name] = vars(timed(name, lambda: train_supervised(ctx, m, name, extra)))
+            return m
+        return navigator(name, build)
+
+    def rl(name: str, init, **switches):
+        def build():
+            m = copy.deepcopy(init)
+            saved = ctx.cfg.rl
+            ctx.cfg.rl = replace(saved, **switches)
+            try:
+                info[name] = vars(timed(name, lambda: train_rl(ctx, m, critic, name, aug)))
+            finally:
+                ctx.cfg.rl = saved
+            return m
+        return navigator(name, build)
+
+    def sil(name: str, init, split: str):
+        def build():
+            m = copy.deepcopy(init)
+            result, explored = timed(name, lambda: train_sil(ctx, m, critic, name, split))
+            info[name] = {**vars(result), **explored}
+            return m
+        return navigator(name, build)
+
+    sl_rcm = sl("sl_rcm", True, aug)
+    sl_s2s_aug = sl("sl_seq2seq_aug", False, aug)
+    sl_s2s = sl("sl_seq2seq", False, [])
+    rcm = rl("rl_rcm", sl_rcm)
+    no_intr = rl("rl_no_intrinsic", sl_rcm, intrinsic=False)
+    s2s_rcm = rl("rl_seq2seq", sl_s2s_aug)
+    sil_train = sil("sil_train", rcm, "train")
+    sil_val_unseen = sil("sil_unseen_val", rcm, "val_unseen")
+    sil_test = sil("sil_unseen_test", rcm, "test")
+
+    models = {"Speaker-Follower": sl_s2s_aug, "seq2seq": sl_s2s, "RCM": rcm, "- intrinsic reward": no_intr,
+              "- extrinsic reward (pure SL)": sl_rcm, "- cross-modal reasoning": s2s_rcm,
+              "RCM + SIL (train)": sil_train}
+    for row, model in models.items():
+        rows[row] = {s: timed(f"eval {row} {s}", lambda m=model, s=s: ctx.evaluate_navigator(m, s)[0])
+                     for s in EVAL_SPLITS}
+    # SIL (unseen) explores the split it is then tested on: val_unseen for Table 2, test for Table 1.
+    rows["RCM + SIL (unseen)"] = {"val_seen": ctx.evaluate_navigator(sil_val_unseen, "val_seen")[0],
+                                  "val_unseen": ctx.evaluate_navigator(sil_val_unseen, "val_unseen")[0],
+                                  "test": ctx.evaluate_navigator(sil_test, "test")[0]}
+    rng = np.random.default_rng(seed)
+    rows["Random"] = {s: evaluate(parse_results(None, run_random_walker(ctx.env, ctx.dataset.splits[s], rng)),
+                                  ctx.dataset, s)[0] for s in EVAL_SPLITS}
+    beam_results = timed("beam search test", lambda: beam_search(ctx, sl_s2s_aug, critic, ctx.dataset.splits["test"]))
+    rows["+ beam search"] = {"test": evaluate(parse_results(None, beam_results), ctx.dataset, "test")[0]}
+    (ctx.out / "beam_test_results.json").write_text(json.dumps(beam_results))
+    out = {"seed": seed, "rows": rows, "timings": timings, "stages": _jsonable(info)}
+    (ctx.out / "summary.json").write_text(json.dumps(out, indent=1))
+    return out
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items() if k != "history"} | (
+            {"history": x["history"]} if "history" in x else {})
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return x

@@ -1,0 +1,103 @@
+"""Plots people expect from a VLN paper: training curves per stage, the histogram of intrinsic rewards
+for successful vs failed episodes (the paper's appendix figure), and top-down episode drawings."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+from rcm_sim_node.dataset import Episode, R2RDataset  # noqa: E402
+
+STAGE_ORDER = ("critic", "sl_rcm", "sl_seq2seq_aug", "sl_seq2seq", "rl_rcm", "rl_no_intrinsic", "rl_seq2seq",
+               "sil_train", "sil_unseen_val", "sil_unseen_test")
+
+
+def training_curves(run_dir: Path, out: Path) -> Path:
+    logs = {p.name.split(".")[0]: [json.loads(line) for line in p.read_text().splitlines()]
+            for p in sorted(run_dir.glob("*.log.jsonl"))}
+    stages = [s for s in STAGE_ORDER if s in logs and any("loss" in r for r in logs[s])]
+    fig, axes = plt.subplots(2, len(stages), figsize=(3.2 * len(stages), 5.5), squeeze=False)
+    for col, s in enumerate(stages):
+        recs = [r for r in logs[s] if "loss" in r]
+        axes[0, col].plot([r["iteration"] for r in recs], [r["loss"] for r in recs], lw=0.8)
+        axes[0, col].set_title(s, fontsize=9)
+        axes[0, col].set_xlabel("iteration", fontsize=8)
+        axes[0, col].set_ylabel("loss", fontsize=8)
+        key = "val_perplexity" if s == "critic" else "val_spl"
+        ev = [r for r in recs if key in r]
+        if ev:
+            axes[1, col].plot([r["iteration"] for r in ev], [r[key] for r in ev], "o-", ms=3)
+        axes[1, col].set_ylabel(key.replace("val_", "val ") + ("" if s == "critic" else " (selection split)"), fontsize=7)
+        axes[1, col].set_xlabel("iteration", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def reward_histogram(scores: dict[str, tuple[np.ndarray, np.ndarray]], out: Path) -> Path:
+    """scores: split -> (R_intr per episode, success flags)."""
+    fig, axes = plt.subplots(1, len(scores), figsize=(5 * len(scores), 3.6), squeeze=False)
+    bins = np.linspace(0, max(0.05, max(float(r.max()) for r, _ in scores.values())), 30)
+    for ax, (split, (r, ok)) in zip(axes[0], scores.items()):
+        ax.hist(r[ok], bins=bins, alpha=0.6, label=f"success (n={ok.sum()})", density=True)
+        ax.hist(r[~ok], bins=bins, alpha=0.6, label=f"failure (n={(~ok).sum()})", density=True)
+        ax.set_title(f"{split}: intrinsic reward of RCM's episodes")
+        ax.set_xlabel("R_intr (length-normalised p(X | tau))")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def draw_episode(ds: R2RDataset, episode: Episode, trajectory: list[str], ax, scenes_dir: Path | None,
+                 title: str = "") -> None:
+    g = ds.graph(episode.scan)
+    scene = None
+    if scenes_dir is not None and (scenes_dir / f"{episode.scan}.json").exists():
+        scene = json.loads((scenes_dir / f"{episode.scan}.json").read_text())
+    floor = int(round((g.positions[g.index[episode.start], 2] - 1.5) / 3.0))
+    if scene:
+        for r in scene["rooms"]:
+            if r["floor"] == floor:
+                x0, y0, x1, y1 = r["bounds"]
+                ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, lw=0.6, color="0.6"))
+                ax.text((x0 + x1) / 2, (y0 + y1) / 2, r["region"], fontsize=5, ha="center", color="0.45")
+    p = g.positions
+    for i, nb in enumerate(g.neighbors):
+        for j in nb:
+            if j > i:
+                ax.plot(p[[i, j], 0], p[[i, j], 1], color="0.85", lw=0.5, zorder=1)
+    ref = np.array([p[g.index[v]] for v in episode.path])
+    agent = np.array([p[g.index[v]] for v in trajectory])
+    ax.plot(ref[:, 0], ref[:, 1], "-o", color="tab:green", lw=2, ms=3, label="reference", zorder=3)
+    ax.plot(agent[:, 0], agent[:, 1], "--o", color="tab:red", lw=1.5, ms=3, label="agent", zorder=4)
+    ax.plot(*ref[0, :2], "k^", ms=8, zorder=5)
+    ax.plot(*ref[-1, :2], "g*", ms=12, zorder=5)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_title(title + "\n" + "\n".join(textwrap.wrap(episode.instruction, 60)), fontsize=6)
+    ax.legend(fontsize=5, loc="lower right")
+
+
+def episode_drawings(ds: R2RDataset, episodes: list[Episode], results: dict[str, list[str]], scores: dict[str, dict],
+                     out: Path, scenes_dir: Path | None) -> Path:
+    fig, axes = plt.subplots(1, len(episodes), figsize=(4.2 * len(episodes), 4.8), squeeze=False)
+    for ax, e in zip(axes[0], episodes):
+        s = scores[e.instr_id]
+        title = f"{e.instr_id}: {'success' if s['success'] else 'failure'}, NE {s['nav_error']:.1f} m"
+        draw_episode(ds, e, results[e.instr_id], ax, scenes_dir, title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out

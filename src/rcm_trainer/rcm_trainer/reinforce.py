@@ -1,0 +1,94 @@
+"""Stage 4: REINFORCE with the extrinsic and intrinsic rewards of RCM (lr 1e-5).
+
+For the actions a_1..a_T of a sampled episode (a_T is STOP, or the last move when the step limit
+ends it), with D the graph distance to the goal:
+    r_t = D(s_t) - D(s_{t+1})  for every action,  plus [D(s_T) <= 3 m] on the final one
+    R_extr(t) = sum_{t' >= t} gamma^(t'-t) r_t'           (gamma = 0.95)
+    A_t = R_extr(t) + delta * R_intr                       (delta = 2; R_intr from the frozen critic)
+    loss = -sum_t A_t log pi(a_t | s_t), averaged over episodes
+Switches: `rl.extrinsic`, `rl.intrinsic` (the ablation rows), `rl.baseline` (subtract the batch mean
+of A_t at each step, a variance-reduction baseline), `rl.sl_weight` (add the supervised loss).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from rcm_critic_node.speaker import MatchingCritic
+from rcm_navigator_node.agent import NavigatorAgent, Rollout
+from rcm_navigator_node.model import Navigator
+from rcm_sim_node.dataset import Episode
+
+from .context import Context, FitResult, batches, fit
+from .critic_stage import critic_scores
+from .supervised import selection_score, sl_loss
+
+
+def extrinsic_rewards(ro: Rollout, success_distance: float) -> np.ndarray:
+    """r_t [T, B]: progress towards the goal, plus the success indicator on each episode's last action."""
+    active = np.stack(ro.active)  # [T, B]
+    dist = np.stack(ro.distance + [ro.final_distance])  # [T + 1, B]
+    r = (dist[:-1] - dist[1:]) * active
+    last = active.shape[0] - 1 - np.argmax(active[::-1], axis=0)  # index of each episode's last action
+    cols = np.arange(active.shape[1])
+    r[last, cols] += (ro.final_distance <= success_distance).astype(float) * active[last, cols]
+    return r
+
+
+def discounted_returns(rewards: np.ndarray, active: np.ndarray, gamma: float) -> np.ndarray:
+    """R(t) = r_t + gamma R(t+1) over each episode's own actions: [T, B]."""
+    out = np.zeros_like(rewards, dtype=float)
+    running = np.zeros(rewards.shape[1])
+    for t in range(rewards.shape[0] - 1, -1, -1):
+        running = np.where(active[t], rewards[t] + gamma * running, 0.0)
+        out[t] = running
+    return out
+
+
+def advantages(ro: Rollout, r_intr: np.ndarray | None, cfg) -> np.ndarray:
+    active = np.stack(ro.active)
+    a = np.zeros(active.shape)
+    if cfg.extrinsic:
+        a += discounted_returns(extrinsic_rewards(ro, cfg.success_distance), active, cfg.gamma)
+    if cfg.intrinsic and r_intr is not None:
+        a += cfg.delta * r_intr[None, :] * active
+    if cfg.baseline:
+        count = np.maximum(active.sum(1, keepdims=True), 1)
+        a = (a - (a * active).sum(1, keepdims=True) / count) * active
+    return a
+
+
+def reinforce_loss(ro: Rollout, adv: np.ndarray, device: torch.device) -> torch.Tensor:
+    logp = torch.stack(ro.log_prob)  # [T, B]
+    mask = ro.active_mask().to(device)
+    return -(torch.from_numpy(adv).float().to(device) * logp * mask).sum() / logp.shape[1]
+
+
+def train_rl(ctx: Context, model: Navigator, critic: MatchingCritic | None, stage: str,
+             extra: list[Episode] | None = None) -> FitResult:
+    cfg = ctx.cfg.rl
+    if cfg.intrinsic and critic is None:
+        raise ValueError("rl.intrinsic needs a matching critic")
+    agent = NavigatorAgent(model, ctx.vocab, ctx.device)
+    data = ctx.dataset.splits["train"] + list(extra or [])
+    it = batches(data, ctx.cfg.common.batch_size, ctx.rng(stage))
+    gen = torch.Generator().manual_seed(ctx.cfg.common.seed + 1000 * ctx.rank)
+
+    def step(_: int) -> tuple[torch.Tensor, dict]:
+        batch = next(it)
+        ro = agent.rollout(ctx.env, batch, "sample", generator=gen, record_critic=cfg.intrinsic)
+        r_intr = critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in batch]).cpu().numpy() \
+            if cfg.intrinsic else None
+        loss = reinforce_loss(ro, advantages(ro, r_intr, cfg), ctx.device)
+        if cfg.sl_weight > 0:
+            loss = loss + cfg.sl_weight * sl_loss(agent, ctx, batch)
+        if cfg.entropy_weight > 0:
+            loss = loss - cfg.entropy_weight * (torch.stack(ro.entropy) * ro.active_mask()).sum() / len(batch)
+        info = {"train_success": float((ro.final_distance < 3.0).mean())}
+        if r_intr is not None:
+            info["r_intr"] = float(r_intr.mean())
+        return loss, info
+
+    return fit(ctx, stage, model, cfg.lr, cfg.iterations, cfg.patience, step,
+               lambda: selection_score(ctx, model), "spl")

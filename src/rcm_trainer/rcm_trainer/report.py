@@ -1,0 +1,99 @@
+"""Tables (markdown + JSON) over seeds, the paper's findings checked against them, and the plots."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .pipeline import ABLATION_ROWS, COMPARISON_ROWS
+
+METRICS = (("path_length", "PL", 1), ("nav_error", "NE", 1), ("oracle_success", "OSR", 100),
+           ("success", "SR", 100), ("spl", "SPL", 100), ("ndtw", "nDTW", 100))
+
+
+def aggregate(seeds: list[dict]) -> dict:
+    """{row: {split: {metric: [mean, std, n]}}} over the seeds."""
+    out: dict = {}
+    for row in seeds[0]["rows"]:
+        for split in seeds[0]["rows"][row]:
+            vals = {m: [s["rows"][row][split][m] for s in seeds] for m, _, _ in METRICS}
+            out.setdefault(row, {})[split] = {m: [float(np.mean(v)), float(np.std(v)), len(v)]
+                                              for m, v in vals.items()}
+    return out
+
+
+def _cell(stat: list[float], scale: float) -> str:
+    mean, std, n = stat
+    return f"{scale * mean:.1f} ± {scale * std:.1f}" if n > 1 else f"{scale * mean:.1f}"
+
+
+def table(agg: dict, rows: tuple[str, ...], splits: tuple[str, ...]) -> str:
+    head = ["model"] + [f"{s} {name}" for s in splits for _, name, _ in METRICS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in rows:
+        if row not in agg:
+            continue
+        cells = [row]
+        for s in splits:
+            cells += [_cell(agg[row][s][m], scale) if s in agg[row] else "-" for m, _, scale in METRICS]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def findings(agg: dict) -> list[dict]:
+    """Each published finding, with the measured numbers, and whether it holds here."""
+    def m(row: str, split: str, key: str) -> float:
+        return agg[row][split][key][0]
+
+    out = []
+
+    def check(name: str, claim: bool, text: str) -> None:
+        out.append({"finding": name, "holds": bool(claim), "measured": text})
+
+    a, b = m("RCM", "val_unseen", "success"), m("- extrinsic reward (pure SL)", "val_unseen", "success")
+    check("RCM beats pure SL on unseen SR", a > b, f"val_unseen SR {100 * a:.1f} vs {100 * b:.1f}")
+    a, b = m("RCM", "val_unseen", "success"), m("- cross-modal reasoning", "val_unseen", "success")
+    check("cross-modal reasoning beats the seq2seq baseline", a > b, f"val_unseen SR {100 * a:.1f} vs {100 * b:.1f}")
+    a, b = m("RCM", "val_unseen", "success"), m("- intrinsic reward", "val_unseen", "success")
+    check("the intrinsic reward helps on unseen", a > b, f"val_unseen SR {100 * a:.1f} (RCM) vs {100 * b:.1f} "
+          "(- intrinsic)")
+    pl_a, pl_b = m("RCM + SIL (train)", "test", "path_length"), m("RCM", "test", "path_length")
+    spl_a, spl_b = m("RCM + SIL (train)", "test", "spl"), m("RCM", "test", "spl")
+    check("SIL (train) shortens PL and raises SPL", pl_a < pl_b and spl_a > spl_b,
+          f"test PL {pl_a:.2f} vs {pl_b:.2f} m, SPL {100 * spl_a:.1f} vs {100 * spl_b:.1f}")
+    gap_sil = m("RCM + SIL (unseen)", "val_seen", "success") - m("RCM + SIL (unseen)", "val_unseen", "success")
+    gap_rcm = m("RCM", "val_seen", "success") - m("RCM", "val_unseen", "success")
+    check("SIL (unseen) shrinks the seen/unseen gap", gap_sil < gap_rcm,
+          f"SR gap {100 * gap_sil:.1f} (SIL unseen) vs {100 * gap_rcm:.1f} points (RCM)")
+    a, r, o = m("RCM", "val_unseen", "success"), m("Random", "val_unseen", "success"), 1.0
+    check("RCM is well above the random walker and below the oracle on val_unseen", r + 0.05 < a < o,
+          f"val_unseen SR: random {100 * r:.1f}, RCM {100 * a:.1f}, oracle 100.0")
+    return out
+
+
+def write_tables(seeds: list[dict], out: Path, commands: list[str]) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    agg = aggregate(seeds)
+    found = findings(agg)
+    n = len(seeds)
+    text = [f"# RCM + SIL on the procedural world ({n} seed{'s' if n > 1 else ''}: mean ± std)", "",
+            "Commands:", "", "```", *commands, "```", "",
+            "## Table 2 (ablation): val_seen and val_unseen", "",
+            table(agg, ABLATION_ROWS, ("val_seen", "val_unseen")), "",
+            "## Table 1 (comparison): test", "", table(agg, COMPARISON_ROWS, ("test",)), "",
+            "PL and NE in metres; OSR, SR, SPL, nDTW in %. '+ beam search' reports the path length of every "
+            "viewpoint the search expands, as the paper does.", "", "## Findings of the paper, checked here", ""]
+    for f in found:
+        text.append(f"- {f['finding']}: **{'holds' if f['holds'] else 'does not hold'}** ({f['measured']})")
+    timings = {k: float(np.mean([s["timings"][k] for s in seeds if k in s["timings"]])) for k in seeds[0]["timings"]}
+    text += ["", "## Wall time per seed (s, mean)", "", "| stage | seconds |", "|---|---|"]
+    text += [f"| {k} | {v:.0f} |" for k, v in timings.items() if not k.startswith("eval ")]
+    evals = sum(v for k, v in timings.items() if k.startswith("eval "))
+    text += [f"| evaluations | {evals:.0f} |", f"| total | {sum(timings.values()):.0f} |"]
+    (out / "tables.md").write_text("\n".join(text) + "\n")
+    (out / "tables.json").write_text(json.dumps({"seeds": [s["seed"] for s in seeds], "aggregate": agg,
+                                                 "findings": found, "per_seed": seeds,
+                                                 "commands": commands}, indent=1))
+    return {"aggregate": agg, "findings": found}

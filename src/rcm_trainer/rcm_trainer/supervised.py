@@ -1,0 +1,35 @@
+"""Stage 3: supervised warm start with teacher forcing, L_sl = -E[log pi(a*_t | s_t)] (lr 1e-4).
+
+The agent follows the teacher action (the next step of the shortest path) and is trained to predict
+it at every step, STOP at the goal included.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from rcm_navigator_node.agent import NavigatorAgent
+from rcm_navigator_node.model import Navigator
+from rcm_sim_node.dataset import Episode
+
+from .context import Context, FitResult, batches, fit
+
+
+def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode]) -> torch.Tensor:
+    ro = agent.rollout(ctx.env, batch, "teacher")
+    mask = ro.active_mask().to(ctx.device)
+    return (torch.stack(ro.target_nll) * mask).sum() / mask.sum()
+
+
+def selection_score(ctx: Context, model: Navigator) -> dict:
+    summary, _ = ctx.evaluate_navigator(model, ctx.cfg.common.select_split)
+    return {"spl": summary["spl"], "success": summary["success"]}
+
+
+def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Episode] | None = None) -> FitResult:
+    cfg = ctx.cfg.supervised
+    agent = NavigatorAgent(model, ctx.vocab, ctx.device)
+    data = ctx.dataset.splits["train"] + list(extra or [])
+    it = batches(data, ctx.cfg.common.batch_size, ctx.rng(stage))
+    return fit(ctx, stage, model, cfg.lr, cfg.iterations, cfg.patience,
+               lambda _: (sl_loss(agent, ctx, next(it)), {}), lambda: selection_score(ctx, model), "spl")
