@@ -11,5 +11,6 @@ ament_setup(
     "rcm_critic_node",
     "Matching critic (speaker) of RCM and the critic node",
     scripts={
+        "rcm_critic_node": "rcm_critic_node.critic_node:main",
     },
 )

@@ -11,5 +11,6 @@ ament_setup(
     "rcm_navigator_node",
     "Reasoning navigator policy of RCM and the navigator node",
     scripts={
+        "rcm_navigator_node": "rcm_navigator_node.navigator_node:main",
     },
 )

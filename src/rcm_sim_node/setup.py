@@ -13,6 +13,11 @@ ament_setup(
     scripts={
         "rcm_world": "rcm_sim_node.world.generate:main",
         "rcm_eval": "rcm_sim_node.evaluate_cli:main",
-        "rcm_baselines": "rcm_sim_node.baselines:main"
+        "rcm_baselines": "rcm_sim_node.baselines:main",
+        "rcm_sim_node": "rcm_sim_node.sim_node:main",
+        "rcm_record": "rcm_sim_node.recorder:main",
+        "rcm_replay": "rcm_sim_node.replay:main",
+        "rcm_demo": "rcm_sim_node.demo:main",
+        "rcm_say": "rcm_sim_node.say:main",
     },
 )

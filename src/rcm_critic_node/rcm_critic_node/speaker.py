@@ -11,10 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from torch import nn
-
 from rcm_navigator_node.language import BOS, PAD
 from rcm_navigator_node.model import Attention, TrajectoryCell
+from torch import nn
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-
 from rcm_sim_node.env import STOP, Observation, PanoramicEnv
 
 from .language import Vocabulary

@@ -6,7 +6,6 @@ pairs to the supervised training data. Switch: `augment.enabled`.
 from __future__ import annotations
 
 import torch
-
 from rcm_critic_node.speaker import MatchingCritic
 from rcm_navigator_node.language import EOS, MAX_INSTRUCTION_TOKENS
 from rcm_sim_node.dataset import Episode

@@ -24,7 +24,6 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
-
 from rcm_navigator_node.checkpoint import CheckpointError
 from rcm_sim_node.errors import DataError
 from rcm_sim_node.metrics import evaluate, format_table, parse_results

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
-
 from rcm_critic_node.speaker import CriticConfig, MatchingCritic
 from rcm_navigator_node.agent import NavigatorAgent
 from rcm_navigator_node.checkpoint import load_model, save_checkpoint

@@ -9,7 +9,6 @@ import math
 
 import numpy as np
 import torch
-
 from rcm_critic_node.speaker import MatchingCritic
 from rcm_navigator_node.agent import observation_tensors
 from rcm_sim_node.dataset import Episode

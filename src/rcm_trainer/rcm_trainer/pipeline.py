@@ -16,7 +16,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-
 from rcm_sim_node.baselines import run_random_walker
 from rcm_sim_node.metrics import evaluate, parse_results
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-
 from rcm_critic_node.speaker import MatchingCritic
 from rcm_navigator_node.agent import NavigatorAgent, Rollout
 from rcm_navigator_node.model import Navigator

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-
 from rcm_critic_node.speaker import MatchingCritic
 from rcm_navigator_node.agent import NavigatorAgent
 from rcm_navigator_node.model import Navigator

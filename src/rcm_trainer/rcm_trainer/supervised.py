@@ -7,7 +7,6 @@ it at every step, STOP at the goal included.
 from __future__ import annotations
 
 import torch
-
 from rcm_navigator_node.agent import NavigatorAgent
 from rcm_navigator_node.model import Navigator
 from rcm_sim_node.dataset import Episode

@@ -1,0 +1,107 @@
+"""The messages of the stack as plain Python types (no ROS), shared by the nodes and their tests.
+
+Move actions use the environment's convention: 0 = STOP, k >= 1 = the k-th candidate.
+Metric values that do not apply (free mode has no goal; a missing critic has no score) are NaN.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+STOP = 0
+ORIENT_DIM = 128
+NUM_VIEWS = 36
+MAX_CANDIDATES = 64
+MAX_FEATURE_DIM = 16384
+MAX_STEPS = 64
+MAX_ID_CHARS = 128
+MAX_INSTRUCTION_CHARS = 4096
+RESULT_METRICS = ("nav_error", "oracle_error", "success", "oracle_success", "path_length", "spl", "ndtw", "sdtw",
+                  "cls", "steps", "critic_score")
+
+
+class InstructionError(ValueError):
+    pass
+
+
+def normalize_instruction(text: str) -> str:
+    """The one normal form every node uses: control characters become spaces, runs of white space
+    collapse. Raises InstructionError for an empty or overlong instruction."""
+    if len(text) > MAX_INSTRUCTION_CHARS * 4:
+        raise InstructionError(f"instruction of {len(text)} characters exceeds {MAX_INSTRUCTION_CHARS}")
+    clean = " ".join("".join(" " if (ord(c) < 32 or ord(c) == 127) else c for c in text).split())
+    if not clean:
+        raise InstructionError("instruction is empty or only white space / control characters")
+    if len(clean) > MAX_INSTRUCTION_CHARS:
+        raise InstructionError(f"instruction of {len(clean)} characters exceeds {MAX_INSTRUCTION_CHARS}")
+    return clean
+
+
+def instruction_key(text: str) -> str:
+    """Short digest that ties an observation to the instruction its episode follows."""
+    return hashlib.sha1(text.encode("utf-8", "replace")).hexdigest()[:16]
+
+
+@dataclass
+class Candidate:
+    viewpoint: str
+    heading: float  # absolute, radians
+    elevation: float
+    feature: np.ndarray  # [D + 128]: image feature of the closest view ; orientation relative to the agent
+
+
+@dataclass
+class Observation:
+    episode: int  # serial number the simulator gives each episode
+    step: int  # actions taken so far
+    instr_id: str
+    instruction_key: str
+    scan: str
+    viewpoint: str
+    heading: float
+    elevation: float
+    panorama: np.ndarray  # [36, D] float32
+    candidates: list[Candidate] = field(default_factory=list)  # navigable neighbours (STOP is implicit: 0)
+
+    @property
+    def feature_dim(self) -> int:
+        return int(self.panorama.shape[1])
+
+
+@dataclass
+class MoveCommand:
+    episode: int
+    step: int  # the observation's step this answers
+    action: int  # 0 = STOP, k = candidate k (1-based)
+
+
+@dataclass
+class EpisodeResult:
+    episode: int
+    instr_id: str
+    status: str  # "stopped", "step_limit", "timeout", ...
+    reason: str
+    trajectory: list[str]  # viewpoint ids, start first
+    metrics: dict[str, float]  # RESULT_METRICS; NaN where not applicable
+
+
+@dataclass
+class CompletedTrajectory:
+    """What the matching critic needs: per decision the panorama with orientation and the action taken."""
+
+    episode: int
+    instr_id: str
+    instruction: str
+    viewpoints: list[str]
+    panoramas: np.ndarray  # [T, 36, D + 128]
+    actions: np.ndarray  # [T, D + 128] feature of the action taken (zeros for STOP)
+
+
+@dataclass
+class CriticScore:
+    episode: int
+    instr_id: str
+    score: float  # R_intr in [0, 1]

@@ -1,0 +1,246 @@
+"""`rcm_sim_node`: the simulator as a ROS 2 node (wraps `simulator.Simulator`).
+
+Dataset mode runs the split's episodes one after another: publishes the instruction
+(std_msgs/String) and the observations, applies valid moves, and on STOP or at the step limit
+publishes the completed trajectory for the critic, then the episode result with the official metrics
+and the critic's score (NaN, status reason "critic score missing", when no score arrives in time).
+Free mode starts a goal-free episode whenever an instruction arrives on `instruction`.
+Invalid input is logged, reported on `status`, and ignored; the node keeps serving.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rcm_interfaces_py.codecs import (
+    MessageError,
+    decode_move,
+    decode_score,
+    encode_observation,
+    encode_result,
+    encode_trajectory,
+)
+from rcm_interfaces_py.messages import InstructionError, Observation, normalize_instruction
+from std_msgs.msg import String
+
+from rcm_interfaces_py import topics as T
+
+from .dataset import R2RDataset
+from .errors import DataError
+from .simulator import MoveRejected, Simulator
+
+PARAMETERS = {
+    "data_dir": ("", "R2R-format data directory; empty = the procedural world (generated once into the cache)"),
+    "world_preset": ("default", "procedural preset used when data_dir is empty (default, tiny)"),
+    "world_seed": (0, "seed of the procedural world"),
+    "split": ("val_unseen", "split served in dataset mode"),
+    "feature_file": ("", "feature file (.tsv/.h5); empty = the single file in <data_dir>/img_features"),
+    "max_steps": (10, "actions per episode before a forced stop"),
+    "episode_order": ("sequential", "sequential or shuffled"),
+    "num_episodes": (0, "episodes to serve in dataset mode (0 = the whole split)"),
+    "mode": ("dataset", "dataset: serve the split; free: start an episode per instruction message"),
+    "scan": ("", "free mode: scan to start in (empty = the first scan)"),
+    "start_viewpoint": ("", "free mode: start viewpoint (empty = where the last episode ended)"),
+    "move_timeout_s": (10.0, "seconds to wait for a move before the episode is timed out as failed"),
+    "critic_timeout_s": (3.0, "seconds to wait for the critic's score before publishing without it"),
+    "wait_for_navigator_s": (60.0, "dataset mode: seconds to wait for a navigator before starting"),
+    "exit_when_done": (False, "dataset mode: shut down after the last episode"),
+    "results_file": ("", "write results (R2R submission format) and per-episode metrics here (JSON)"),
+}
+
+
+def world_dir(preset: str, seed: int) -> Path:
+    """The procedural world, generated deterministically on first use (nothing is downloaded)."""
+    root = Path(os.environ.get("RCM_WORLD_CACHE", Path.home() / ".cache" / "rcm_nav" / "worlds"))
+    out = root / f"{preset}-seed{seed}"
+    if not (out / "stats.json").exists():
+        from .world.generate import PRESETS, generate
+        if preset not in PRESETS:
+            raise ValueError(f"world_preset {preset!r} is not one of {sorted(PRESETS)}")
+        generate(out, PRESETS[preset], seed, verbose=False)
+    return out
+
+
+class SimNode(Node):
+    def __init__(self) -> None:
+        super().__init__("rcm_sim")
+        for name, (default, text) in PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(description=text))
+        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        self.p = p
+        data = Path(p["data_dir"]) if p["data_dir"] else world_dir(p["world_preset"], int(p["world_seed"]))
+        dataset_mode = p["mode"] == "dataset"
+        if p["mode"] not in ("dataset", "free"):
+            raise ValueError(f"parameter mode={p['mode']!r} is not 'dataset' or 'free'")
+        ds = R2RDataset(data, (p["split"],), feature_file=p["feature_file"] or None)
+        self.sim = Simulator(ds, p["split"] if dataset_mode else None, int(p["max_steps"]), p["episode_order"],
+                             int(p["num_episodes"]))
+        self.dataset_mode = dataset_mode
+        self.pub_instruction = self.create_publisher(String, T.INSTRUCTION, T.qos(T.INSTRUCTION)) \
+            if dataset_mode else None
+        self.pub_obs = self.create_publisher(T.msg_class(T.OBSERVATION), T.OBSERVATION, T.qos(T.OBSERVATION))
+        self.pub_traj = self.create_publisher(T.msg_class(T.TRAJECTORY), T.TRAJECTORY, T.qos(T.TRAJECTORY))
+        self.pub_result = self.create_publisher(T.msg_class(T.RESULT), T.RESULT, T.qos(T.RESULT))
+        self.pub_status = self.create_publisher(String, T.STATUS, T.qos(T.STATUS))
+        self.create_subscription(T.msg_class(T.MOVE), T.MOVE, self.on_move, T.qos(T.MOVE))
+        self.create_subscription(T.msg_class(T.SCORE), T.SCORE, self.on_score, T.qos(T.SCORE))
+        if not dataset_mode:
+            self.create_subscription(String, T.INSTRUCTION, self.on_instruction, T.qos(T.INSTRUCTION))
+        self.phase = "waiting" if dataset_mode else "idle"
+        self.deadline = time.monotonic() + float(p["wait_for_navigator_s"])
+        self.pending_result = None
+        self.results: list[dict] = []
+        self.episodes: list[dict] = []
+        self.done = False
+        self.create_timer(0.02, self.tick)
+        self.status(f"ready: {len(self.sim.queue)} episodes of {p['split']} from {data}" if dataset_mode
+                    else f"ready (free mode): send an instruction on {self.resolve_topic_name(T.INSTRUCTION)}")
+
+    # -------------------------------------------------------------- helpers
+    def status(self, text: str, warn: bool = False) -> None:
+        (self.get_logger().warning if warn else self.get_logger().info)(text)
+        self.pub_status.publish(String(data=text))
+
+    def publish_obs(self, obs: Observation) -> None:
+        self.pub_obs.publish(encode_observation(obs))
+        self.phase = "acting"
+        self.deadline = time.monotonic() + float(self.p["move_timeout_s"])
+
+    def start_next(self) -> None:
+        nxt = self.sim.start_next()
+        if nxt is None:
+            self.phase = "finished"
+            self.status(f"done: served {self.sim.served} episodes")
+            self.write_results()
+            self.done = True
+            return
+        instruction, obs = nxt
+        self.pub_instruction.publish(String(data=normalize_instruction(instruction)))
+        self.publish_obs(obs)
+
+    def end_episode(self, status: str, reason: str = "") -> None:
+        traj = self.sim.trajectory()
+        if status == "timeout" or len(traj.panoramas) == 0:
+            self.publish_result(self.sim.finish(status, reason))
+            return
+        self.pub_traj.publish(encode_trajectory(traj))
+        self.pending_result = (traj.episode, status, reason)
+        self.phase = "scoring"
+        self.deadline = time.monotonic() + float(self.p["critic_timeout_s"])
+
+    def publish_result(self, res) -> None:
+        self.pub_result.publish(encode_result(res))
+        self.results.append(self.sim.results_entry(res))
+        self.episodes.append({"episode": res.episode, "instr_id": res.instr_id, "status": res.status,
+                              "reason": res.reason, **res.metrics})
+        m = res.metrics
+        self.status(f"episode {res.episode} ({res.instr_id}) {res.status}: NE {m['nav_error']:.2f} m, "
+                    f"success {m['success']}, steps {int(m['steps'])}, critic {m['critic_score']:.3f}"
+                    + (f" [{res.reason}]" if res.reason else ""))
+        self.write_results()
+        self.phase = "between"
+        self.deadline = time.monotonic()
+
+    def write_results(self) -> None:
+        if self.p["results_file"]:
+            path = Path(self.p["results_file"])
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(json.dumps({"results": self.results, "episodes": self.episodes}, allow_nan=True))
+            tmp.replace(path)
+
+    # ------------------------------------------------------------ callbacks
+    def on_move(self, msg) -> None:
+        try:
+            cmd = decode_move(msg)
+            obs = self.sim.apply(cmd)
+        except (MessageError, MoveRejected) as e:
+            self.status(f"rejected move: {e}", warn=True)
+            return
+        if obs is not None:
+            self.publish_obs(obs)
+        else:
+            self.end_episode(self.sim.end_status())
+
+    def on_score(self, msg) -> None:
+        try:
+            score = decode_score(msg)
+        except MessageError as e:
+            self.status(f"rejected critic score: {e}", warn=True)
+            return
+        if self.phase == "scoring" and self.pending_result and score.episode == self.pending_result[0]:
+            _, status, reason = self.pending_result
+            self.pending_result = None
+            self.publish_result(self.sim.finish(status, reason, score.score))
+
+    def on_instruction(self, msg: String) -> None:
+        try:
+            text = normalize_instruction(msg.data)
+        except InstructionError as e:
+            self.status(f"rejected instruction: {e}", warn=True)
+            return
+        if self.sim.active is not None:
+            self.publish_result(self.sim.finish("superseded", "a new instruction arrived"))
+        first = self.sim.last_position is None  # parameters pick the first start; later ones continue
+        try:
+            obs = self.sim.start_free(text, (self.p["scan"] or None) if first else None,
+                                      (self.p["start_viewpoint"] or None) if first else None)
+        except ValueError as e:
+            self.status(f"cannot start a free episode: {e}", warn=True)
+            return
+        self.status(f"free episode {obs.episode} from {obs.viewpoint}: {text[:80]!r}")
+        self.publish_obs(obs)
+
+    def tick(self) -> None:
+        now = time.monotonic()
+        if self.phase == "waiting":
+            ready = self.pub_obs.get_subscription_count() > 0 and self.count_publishers(T.MOVE) > 0
+            if ready or now > self.deadline:
+                if not ready:
+                    self.status("no navigator found; starting anyway", warn=True)
+                self.start_next()
+        elif self.phase == "acting" and now > self.deadline:
+            self.status(f"episode {self.sim.active.serial}: no move within {self.p['move_timeout_s']} s; "
+                        "timed out as failed", warn=True)
+            self.end_episode("timeout", "navigator did not answer")
+        elif self.phase == "scoring" and now > self.deadline:
+            _, status, _ = self.pending_result
+            self.pending_result = None
+            self.publish_result(self.sim.finish(status, "critic score missing"))
+        elif self.phase == "between" and self.dataset_mode:
+            self.start_next()
+        elif self.phase == "between":
+            self.phase = "idle"
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    node = None
+    try:
+        node = SimNode()
+        while rclpy.ok() and not (node.done and node.p["exit_when_done"]):
+            rclpy.spin_once(node, timeout_sec=0.1)
+        if node.done:
+            time.sleep(0.3)  # let reliable results reach late subscribers before the node goes
+        return 0
+    except (DataError, ValueError, OSError) as e:
+        print(f"rcm_sim_node: {e}", file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,170 @@
+"""The simulator node's ROS-free core: serves one episode at a time over the batched environment.
+
+Owns the episode queue (dataset mode), free-mode episodes started by an instruction, validation of
+move commands (episode id, step, index), the step limit, what the critic receives (per decision the
+panorama with orientation and the action taken) and the result with the official metrics. The node
+(`sim_node.py`) only moves these plain messages over DDS and keeps the clock for timeouts.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from rcm_interfaces_py.messages import (
+    RESULT_METRICS,
+    Candidate,
+    CompletedTrajectory,
+    EpisodeResult,
+    MoveCommand,
+    Observation,
+    instruction_key,
+)
+
+from .dataset import Episode, R2RDataset
+from .env import STOP, PanoramicEnv
+from .metrics import path_length, score_episode
+
+
+class MoveRejected(ValueError):
+    """A move that does not apply to the current episode; the text says why."""
+
+
+@dataclass
+class ActiveEpisode:
+    serial: int
+    episode: Episode
+    free: bool
+    panoramas: list[np.ndarray] = field(default_factory=list)
+    actions: list[np.ndarray] = field(default_factory=list)
+    stopped: bool = False
+
+
+class Simulator:
+    def __init__(self, dataset: R2RDataset, split: str | None, max_steps: int = 10, order: str = "sequential",
+                 num_episodes: int = 0, seed: int = 0) -> None:
+        self.dataset = dataset
+        self.env = PanoramicEnv(dataset, max_steps)
+        self.queue: list[Episode] = []
+        if split is not None:
+            eps = list(dataset.splits[split])
+            if order == "shuffled":
+                eps = [eps[int(i)] for i in np.random.default_rng(seed).permutation(len(eps))]
+            elif order != "sequential":
+                raise ValueError(f"episode_order {order!r} is not 'sequential' or 'shuffled'")
+            self.queue = eps[:num_episodes] if num_episodes > 0 else eps
+        self.served = 0
+        self.serial = 0
+        self.active: ActiveEpisode | None = None
+        self.last_position: tuple[str, str, float] | None = None  # (scan, viewpoint, heading)
+
+    # ------------------------------------------------------------ episodes
+    @property
+    def remaining(self) -> int:
+        return len(self.queue) - self.served
+
+    def start_next(self) -> tuple[str, Observation] | None:
+        """Begin the next dataset episode: (instruction, first observation), or None when done."""
+        if self.remaining <= 0:
+            return None
+        ep = self.queue[self.served]
+        self.served += 1
+        return ep.instruction, self._begin(ep, free=False)
+
+    def start_free(self, instruction: str, scan: str | None = None, viewpoint: str | None = None,
+                   heading: float | None = None) -> Observation:
+        """A goal-free episode from the given viewpoint, else from where the last episode ended."""
+        if viewpoint is None and self.last_position is not None and scan in (None, self.last_position[0]):
+            scan, viewpoint, last_heading = self.last_position
+            heading = last_heading if heading is None else heading
+        scan = scan or self.dataset.all_scans[0]
+        viewpoint = viewpoint or self.dataset.graph(scan).ids[0]
+        g = self.dataset.graph(scan)
+        if viewpoint not in g.index:
+            raise ValueError(f"viewpoint {viewpoint!r} is not an included viewpoint of scan {scan!r}")
+        self.serial += 1
+        ep = Episode(f"free{self.serial}", -self.serial, scan, (viewpoint,), float(heading or 0.0), instruction)
+        return self._begin(ep, free=True, serial=self.serial)
+
+    def _begin(self, ep: Episode, free: bool, serial: int | None = None) -> Observation:
+        if serial is None:
+            self.serial += 1
+            serial = self.serial
+        self.active = ActiveEpisode(serial, ep, free)
+        self.env.reset([ep])
+        return self.observation()
+
+    def observation(self) -> Observation:
+        a = self.active
+        obs = self.env.observe()
+        st = self.env.states[0]
+        c = self.env.candidates(st.episode.scan, st.node)
+        n = len(c.nodes)
+        cands = [Candidate(obs.cand_viewpoint[0][i], float(c.heading[i]), float(c.elevation[i]),
+                           obs.cand_feat[0, 1 + i].copy()) for i in range(n)]
+        self._last_obs = obs
+        return Observation(a.serial, st.steps, a.episode.instr_id, instruction_key(a.episode.instruction),
+                           a.episode.scan, obs.viewpoint[0], float(obs.heading[0]), float(obs.elevation[0]),
+                           obs.panorama[0].copy(), cands)
+
+    # --------------------------------------------------------------- moves
+    def apply(self, cmd: MoveCommand) -> Observation | None:
+        """Apply a move; the next observation, or None when the episode has ended. Raises MoveRejected."""
+        a = self.active
+        if a is None:
+            raise MoveRejected(f"move for episode {cmd.episode} arrived while no episode is running")
+        st = self.env.states[0]
+        if cmd.episode != a.serial:
+            raise MoveRejected(f"move for episode {cmd.episode}, but episode {a.serial} is running")
+        if cmd.step != st.steps:
+            raise MoveRejected(f"stale move for step {cmd.step} of episode {a.serial}, which is at step {st.steps}")
+        n = int(self._last_obs.cand_mask[0].sum()) - 1
+        if not 0 <= cmd.action <= n:
+            raise MoveRejected(f"action {cmd.action} out of range 0..{n} at step {st.steps} of episode {a.serial}")
+        obs = self._last_obs
+        a.panoramas.append(np.concatenate([obs.panorama[0], obs.view_orient[0]], axis=1))
+        a.actions.append(obs.cand_feat[0, cmd.action].copy())
+        a.stopped = cmd.action == STOP
+        self.env.step([cmd.action])
+        if self.env.states[0].done:
+            return None
+        return self.observation()
+
+    # -------------------------------------------------------------- results
+    def trajectory(self) -> CompletedTrajectory:
+        a = self.active
+        panos = np.stack(a.panoramas) if a.panoramas else np.zeros((0, 36, self.env.dim + 128), np.float32)
+        acts = np.stack(a.actions) if a.actions else np.zeros((0, self.env.dim + 128), np.float32)
+        return CompletedTrajectory(a.serial, a.episode.instr_id, a.episode.instruction, self.viewpoints(), panos, acts)
+
+    def viewpoints(self) -> list[str]:
+        return [t[0] for t in self.env.states[0].trajectory]
+
+    def finish(self, status: str, reason: str = "", critic_score: float = math.nan) -> EpisodeResult:
+        """End the active episode with `status` ("stopped", "step_limit", "timeout") and score it."""
+        a = self.active
+        st = self.env.states[0]
+        vps = self.viewpoints()
+        metrics = {k: math.nan for k in RESULT_METRICS}
+        g = self.dataset.graph(a.episode.scan)
+        idx = [g.index[v] for v in vps]
+        metrics["path_length"] = path_length(idx, lambda i, j: float(g.distances[i, j]))
+        metrics["steps"] = float(st.steps)
+        if not a.free:
+            metrics.update({k: float(v) for k, v in score_episode(a.episode, vps, self.dataset).as_dict().items()
+                            if k in metrics})
+            if status == "timeout":  # the navigator never finished: a failure whatever the position
+                metrics["success"] = metrics["spl"] = metrics["sdtw"] = 0.0
+        metrics["critic_score"] = critic_score
+        self.last_position = (a.episode.scan, vps[-1], st.heading)
+        res = EpisodeResult(a.serial, a.episode.instr_id, status, reason, vps, metrics)
+        self.active = None
+        return res
+
+    def end_status(self) -> str:
+        return "stopped" if self.active is not None and self.active.stopped else "step_limit"
+
+    def results_entry(self, res: EpisodeResult) -> dict:
+        """The episode in the R2R submission format (for offline evaluation of a DDS run)."""
+        return {"instr_id": res.instr_id, "trajectory": [[v, 0.0, 0.0] for v in res.trajectory]}
