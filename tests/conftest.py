@@ -76,3 +76,38 @@ def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("tiny_world")
     generate(out, PRESETS["tiny"], seed=0, verbose=False)
     return out
+
+
+SMALL_MODEL = ["model.hidden=64", "model.embedding_dim=32", "model.history_attention_dim=32",
+               "model.text_attention_dim=32", "model.visual_attention_dim=32", "model.action_dim=32"]
+
+
+def small_config(data: Path, out: Path, *extra: str):
+    from rcm_trainer.config import load_config
+    return load_config(None, [f"common.data={data}", f"common.out={out}", "common.batch_size=16",
+                              "common.progress=false", "common.eval_every=5", *SMALL_MODEL, *extra])
+
+
+@pytest.fixture(scope="session")
+def tiny_models(tiny_world: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A navigator trained briefly by the real trainer and an untrained critic, on the tiny world."""
+    from rcm_trainer.context import Context
+    from rcm_trainer.supervised import train_supervised
+
+    out = tmp_path_factory.mktemp("tiny_models")
+    ctx = Context.create(small_config(tiny_world, out, "supervised.iterations=15", "supervised.lr=1e-3"))
+    nav = ctx.new_navigator()
+    train_supervised(ctx, nav, "sl")
+    ctx.save(out / "navigator.pt", "navigator", nav)
+    ctx.save(out / "critic.pt", "critic", ctx.new_critic())
+    return {"navigator": out / "navigator.pt", "critic": out / "critic.pt", "dir": out}
+
+
+_DOMAIN = [0]
+
+
+@pytest.fixture
+def domain_id() -> int:
+    """A ROS domain id of this test's own (10..99), distinct across the tests of one run."""
+    _DOMAIN[0] += 1
+    return 10 + (os.getpid() * 13 + _DOMAIN[0]) % 90

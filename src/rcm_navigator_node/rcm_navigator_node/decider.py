@@ -17,7 +17,7 @@ from rcm_interfaces_py.messages import MoveCommand, Observation, instruction_key
 from rcm_sim_node.geometry import view_orientation
 
 from .checkpoint import load_model
-from .language import Vocabulary
+from .language import UNK, Vocabulary
 from .model import Navigator, NavigatorConfig
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "assets" / "navigator_default.pt"
@@ -49,6 +49,7 @@ class Decider:
         self.words: tuple[torch.Tensor, torch.Tensor] | None = None
         self.episode: _Episode | None = None
         self.waiting: Observation | None = None  # an observation whose instruction has not arrived yet
+        self.unknown_words = (0, 0)  # (unknown, total) tokens of the current instruction
 
     @staticmethod
     def from_model(model: Navigator, vocab: Vocabulary, mode: str = "greedy") -> Decider:
@@ -57,6 +58,7 @@ class Decider:
         self.feature_dim, self.checkpoint, self.mode = model.cfg.feature_dim, None, mode
         self.generator = torch.Generator().manual_seed(0)
         self.instruction = self.key = self.words = self.episode = self.waiting = None
+        self.unknown_words = (0, 0)
         return self
 
     @torch.no_grad()
@@ -67,6 +69,8 @@ class Decider:
             return None
         self.instruction, self.key = text, instruction_key(text)
         tokens, lengths = self.vocab.batch([text])
+        ids = tokens[0, : lengths[0] - 1]
+        self.unknown_words = (int((ids == UNK).sum()), len(ids))
         self.words = self.model.encode(torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
         self.episode = None  # start over cleanly
         waiting, self.waiting = self.waiting, None

@@ -54,6 +54,9 @@ class NavigatorNode(Node):
         except InstructionError as e:
             self.status(f"ignored instruction: {e}")
             return
+        unknown, total = self.decider.unknown_words
+        if total and unknown * 2 > total:
+            self.status(f"instruction: {unknown} of {total} words are not in the vocabulary")
         if move is not None:
             self.pub_move.publish(encode_move(move))
 

@@ -49,7 +49,8 @@ def run_stack(data: Path, split: str, episodes: int, out: Path, navigator: str =
         stack.start("critic", {"checkpoint": critic})
         stack.start("navigator", {"checkpoint": navigator})
         stack.start("sim", {"data_dir": str(data), "split": split, "num_episodes": episodes, "exit_when_done": True,
-                            "results_file": str(results_file), **(extra_sim or {})})
+                            "results_file": str(results_file), "observers": int(record), "wait_for_critic": True,
+                            **(extra_sim or {})})
         code = stack.wait("sim", timeout)
         if code is None:
             raise RuntimeError(f"the simulator did not finish within {timeout:.0f} s; logs in {stack.log_dir}")

@@ -45,8 +45,8 @@ def summary(bag: Path, out: Path, data: Path | None = None) -> Path:
     counts = topic_counts(bag)
     lines = [f"# Episode summary of {bag}", "", "| topic | messages |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in sorted(counts.items())]
-    lines += ["", "| episode | instr_id | status | steps | NE (m) | success | SPL | critic score |", "|---|---|---|---|---|"
-              "---|---|---|"]
+    lines += ["", "| episode | instr_id | status | steps | NE (m) | success | SPL | critic score |",
+              "|---|---|---|---|---|---|---|---|"]
     for r in results:
         fmt = lambda v, p=2: "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{p}f}"  # noqa: E731
         lines.append(f"| {r['episode']} | {r['instr_id']} | {r['status']} | {int(r['steps'])} | {fmt(r['nav_error'])} "
@@ -87,9 +87,9 @@ def draw_one(result: dict, data: Path, path: Path) -> Path | None:
     return path
 
 
-def replay(bag: Path, fast: bool, ros_args: list[str]) -> int:
+def replay(bag: Path, fast: bool, ros_args: list[str], wait_s: float = 5.0) -> int:
     import rclpy
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     rclpy.init(args=["rcm_replay", *ros_args])
     node = rclpy.create_node("rcm_replay")
@@ -107,11 +107,18 @@ def replay(bag: Path, fast: bool, ros_args: list[str]) -> int:
                 qos_list = c.ext.offered_qos_profiles
                 latched = bool(qos_list) and qos_list[0].durability.name == "TRANSIENT_LOCAL"
                 depth = qos_list[0].depth if qos_list else 10
-                pubs[c.id] = node.create_publisher(cls, c.topic.lstrip("/"), QoSProfile(
-                    depth=max(depth, 1), reliability=ReliabilityPolicy.RELIABLE,
-                    durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE))
+                # Latched topics keep their recorded depth for late joiners; the others keep every message,
+                # so a burst (--fast) is not overwritten in the history (KEEP_LAST drops under bursts).
+                profile = QoSProfile(depth=max(depth, 1), reliability=ReliabilityPolicy.RELIABLE,
+                                     durability=DurabilityPolicy.TRANSIENT_LOCAL) if latched else \
+                    QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.VOLATILE)
+                pubs[c.id] = node.create_publisher(cls, c.topic.lstrip("/"), profile)
             del store
-            time.sleep(0.5)  # discovery
+            end = time.monotonic() + wait_s  # discovery: give subscribers the chance to match first
+            while time.monotonic() < end and not any(p.get_subscription_count() for p in pubs.values()):
+                time.sleep(0.05)
+            time.sleep(0.5)
             start_wall, start_bag = time.monotonic(), None
             for conn, stamp, raw in reader.messages():
                 if conn.id not in pubs:
@@ -139,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--summary", type=Path, help="write summary.md (and episode.png with --data) to this folder")
     ap.add_argument("--data", type=Path, help="the world's data directory, for the drawing")
     ap.add_argument("--no-publish", action="store_true", help="only summarise")
+    ap.add_argument("--wait", type=float, default=5.0, help="seconds to wait for a subscriber before publishing")
     args, ros_args = ap.parse_known_args(argv[1:])
     if not (args.bag / "metadata.yaml").exists():
         print(f"rcm_replay: {args.bag} is not a rosbag2 folder (no metadata.yaml)", file=sys.stderr)
@@ -146,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.summary:
         print(f"rcm_replay: wrote {summary(args.bag, args.summary, args.data)}")
     if not args.no_publish:
-        return replay(args.bag, args.fast, ros_args)
+        return replay(args.bag, args.fast, ros_args, args.wait)
     return 0
 
 

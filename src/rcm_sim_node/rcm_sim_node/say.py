@@ -1,6 +1,7 @@
 """`rcm_say "walk past the sofa and stop at the door"`: send a free-form instruction to a running stack
-(the same as `ros2 topic pub --once instruction std_msgs/msg/String`), then print the moves' result:
-the episode result with the critic's score.
+(the same as `ros2 topic pub --once instruction std_msgs/msg/String`), follow the agent as it moves
+and print the episode result with the critic's score. A rejected instruction prints the simulator's
+reason and exits 1.
 """
 
 from __future__ import annotations
@@ -11,10 +12,11 @@ import sys
 import time
 
 import rclpy
-from rcm_interfaces_py.codecs import decode_result
 from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
+from rcm_interfaces_py.codecs import decode_observation, decode_result
+from rcm_interfaces_py.messages import InstructionError, instruction_key, normalize_instruction
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -23,39 +25,57 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("instruction")
     ap.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the episode result")
     args, ros_args = ap.parse_known_args(argv[1:])
+    try:  # the key the simulator will give the episode's observations
+        key = instruction_key(normalize_instruction(args.instruction))
+    except InstructionError:
+        key = None
     rclpy.init(args=["rcm_say", *ros_args])
     node = rclpy.create_node("rcm_say")
-    got: dict = {"seen": -1}
+    state: dict = {"episode": None, "result": None, "rejected": None}
+
+    def on_obs(msg) -> None:
+        obs = decode_observation(msg)
+        if obs.instruction_key == key and obs.step == 0 and state["episode"] is None:
+            state["episode"] = obs.episode
+        if obs.episode == state["episode"]:
+            print(f"step {obs.step}: at {obs.viewpoint[:8]}, heading {math.degrees(obs.heading):.0f} deg, "
+                  f"{len(obs.candidates)} directions", flush=True)
 
     def on_result(msg) -> None:
         res = decode_result(msg)
-        if "sent" not in got:
-            got["seen"] = max(got["seen"], res.episode)  # latched results of earlier episodes
-        elif res.episode > got["seen"] and res.status != "superseded":
-            got["result"] = res
+        if state["episode"] is not None and res.episode == state["episode"]:
+            state["result"] = res
+
+    def on_status(msg: String) -> None:
+        if "rejected instruction" in msg.data and state["episode"] is None:
+            state["rejected"] = msg.data
 
     pub = node.create_publisher(String, T.INSTRUCTION, T.qos(T.INSTRUCTION))
+    node.create_subscription(T.msg_class(T.OBSERVATION), T.OBSERVATION, on_obs, T.qos(T.OBSERVATION))
     node.create_subscription(T.msg_class(T.RESULT), T.RESULT, on_result, T.qos(T.RESULT))
+    node.create_subscription(String, T.STATUS, on_status, T.qos(T.STATUS))
     try:
-        end = time.monotonic() + 5.0
+        end = time.monotonic() + 10.0
         while pub.get_subscription_count() == 0 and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
         end = time.monotonic() + 0.5
-        while time.monotonic() < end:  # collect the latched results first
+        while time.monotonic() < end:  # let our subscriptions match before the episode starts
             rclpy.spin_once(node, timeout_sec=0.05)
-        got["sent"] = True
         pub.publish(String(data=args.instruction))
         end = time.monotonic() + args.timeout
-        while "result" not in got and time.monotonic() < end:
+        while state["result"] is None and state["rejected"] is None and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
     finally:
         node.destroy_node()
         rclpy.shutdown()
-    if "result" not in got:
+    if state["rejected"]:
+        print(f"rcm_say: {state['rejected']}", file=sys.stderr)
+        return 1
+    if state["result"] is None:
         print(f"rcm_say: no episode result within {args.timeout:.0f} s (is the stack running in free mode?)",
               file=sys.stderr)
         return 1
-    r = got["result"]
+    r = state["result"]
     score = r.metrics["critic_score"]
     print(f"{r.status} after {int(r.metrics['steps'])} moves: {' -> '.join(v[:8] for v in r.trajectory)}")
     print(f"critic score {'missing' if math.isnan(score) else f'{score:.3f}'}")

@@ -51,7 +51,9 @@ PARAMETERS = {
     "start_viewpoint": ("", "free mode: start viewpoint (empty = where the last episode ended)"),
     "move_timeout_s": (10.0, "seconds to wait for a move before the episode is timed out as failed"),
     "critic_timeout_s": (3.0, "seconds to wait for the critic's score before publishing without it"),
-    "wait_for_navigator_s": (60.0, "dataset mode: seconds to wait for a navigator before starting"),
+    "wait_for_navigator_s": (60.0, "seconds to wait for a navigator before an episode starts"),
+    "wait_for_critic": (False, "dataset mode: also wait for a critic subscribed to trajectory before starting"),
+    "observers": (0, "dataset mode: extra subscribers (e.g. a recorder) to wait for on observation and cmd_move"),
     "exit_when_done": (False, "dataset mode: shut down after the last episode"),
     "results_file": ("", "write results (R2R submission format) and per-episode metrics here (JSON)"),
 }
@@ -95,6 +97,8 @@ class SimNode(Node):
         if not dataset_mode:
             self.create_subscription(String, T.INSTRUCTION, self.on_instruction, T.qos(T.INSTRUCTION))
         self.phase = "waiting" if dataset_mode else "idle"
+        self.ready_since: float | None = None
+        self.pending_obs: Observation | None = None
         self.deadline = time.monotonic() + float(p["wait_for_navigator_s"])
         self.pending_result = None
         self.results: list[dict] = []
@@ -106,7 +110,10 @@ class SimNode(Node):
 
     # -------------------------------------------------------------- helpers
     def status(self, text: str, warn: bool = False) -> None:
-        (self.get_logger().warning if warn else self.get_logger().info)(text)
+        if warn:  # separate call sites: rclpy refuses one call site logging at two severities
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
         self.pub_status.publish(String(data=text))
 
     def publish_obs(self, obs: Observation) -> None:
@@ -186,6 +193,8 @@ class SimNode(Node):
         except InstructionError as e:
             self.status(f"rejected instruction: {e}", warn=True)
             return
+        if text != msg.data.strip():
+            self.status("instruction normalised: control characters or repeated white space removed", warn=True)
         if self.sim.active is not None:
             self.publish_result(self.sim.finish("superseded", "a new instruction arrived"))
         first = self.sim.last_position is None  # parameters pick the first start; later ones continue
@@ -196,16 +205,28 @@ class SimNode(Node):
             self.status(f"cannot start a free episode: {e}", warn=True)
             return
         self.status(f"free episode {obs.episode} from {obs.viewpoint}: {text[:80]!r}")
-        self.publish_obs(obs)
+        self.pending_obs = obs  # published once a navigator listens (a volatile message would be lost)
+        self.phase = "starting"
+        self.deadline = time.monotonic() + float(self.p["wait_for_navigator_s"])
 
     def tick(self) -> None:
         now = time.monotonic()
         if self.phase == "waiting":
-            ready = self.pub_obs.get_subscription_count() > 0 and self.count_publishers(T.MOVE) > 0
-            if ready or now > self.deadline:
+            extra = int(self.p["observers"])
+            ready = (self.pub_obs.get_subscription_count() > extra and self.count_publishers(T.MOVE) > 0
+                     and self.count_subscribers(T.MOVE) > extra  # the sim's own subscription counts too
+                     and (not self.p["wait_for_critic"] or self.pub_traj.get_subscription_count() > extra))
+            if ready and self.ready_since is None:
+                self.ready_since = now  # the graph is complete here; give the others a moment to match too
+            settle = 1.0 if self.sim.served == 0 else 0.0
+            if (ready and now - self.ready_since >= settle) or now > self.deadline:
                 if not ready:
                     self.status("no navigator found; starting anyway", warn=True)
                 self.start_next()
+        elif self.phase == "starting":
+            if self.pub_obs.get_subscription_count() > int(self.p["observers"]) or now > self.deadline:
+                obs, self.pending_obs = self.pending_obs, None
+                self.publish_obs(obs)
         elif self.phase == "acting" and now > self.deadline:
             self.status(f"episode {self.sim.active.serial}: no move within {self.p['move_timeout_s']} s; "
                         "timed out as failed", warn=True)
@@ -215,7 +236,9 @@ class SimNode(Node):
             self.pending_result = None
             self.publish_result(self.sim.finish(status, "critic score missing"))
         elif self.phase == "between" and self.dataset_mode:
-            self.start_next()
+            # the next episode waits for a navigator too (one may have died and be restarting)
+            self.phase, self.ready_since = "waiting", None
+            self.deadline = now + float(self.p["wait_for_navigator_s"])
         elif self.phase == "between":
             self.phase = "idle"
 

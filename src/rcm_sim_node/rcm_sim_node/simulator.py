@@ -78,9 +78,11 @@ class Simulator:
         if viewpoint is None and self.last_position is not None and scan in (None, self.last_position[0]):
             scan, viewpoint, last_heading = self.last_position
             heading = last_heading if heading is None else heading
-        scan = scan or self.dataset.all_scans[0]
-        viewpoint = viewpoint or self.dataset.graph(scan).ids[0]
+        scan = scan or next(iter(self.dataset.graphs))
+        if scan not in self.dataset.graphs:
+            raise ValueError(f"scan {scan!r} is not served here (it is not in the loaded split)")
         g = self.dataset.graph(scan)
+        viewpoint = viewpoint or g.ids[0]
         if viewpoint not in g.index:
             raise ValueError(f"viewpoint {viewpoint!r} is not an included viewpoint of scan {scan!r}")
         self.serial += 1

@@ -33,7 +33,8 @@ def training_curves(run_dir: Path, out: Path) -> Path:
         ev = [r for r in recs if key in r]
         if ev:
             axes[1, col].plot([r["iteration"] for r in ev], [r[key] for r in ev], "o-", ms=3)
-        axes[1, col].set_ylabel(key.replace("val_", "val ") + ("" if s == "critic" else " (selection split)"), fontsize=7)
+        label = key.replace("val_", "val ") + ("" if s == "critic" else " (selection split)")
+        axes[1, col].set_ylabel(label, fontsize=7)
         axes[1, col].set_xlabel("iteration", fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=110)

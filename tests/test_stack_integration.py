@@ -1,0 +1,281 @@
+"""The ROS 2 stack as separate processes over real DDS (loopback, a domain id per test): dataset
+episodes, parity with the offline evaluator, the recorder and replay, free mode, and the faults."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rcm_navigator_node.agent import NavigatorAgent
+from rcm_navigator_node.checkpoint import load_model
+from rcm_navigator_node.model import Navigator, NavigatorConfig
+from rcm_sim_node.dataset import R2RDataset
+from rcm_sim_node.demo import run_stack, summarize_run
+from rcm_sim_node.env import PanoramicEnv
+from rcm_sim_node.launch import Stack, ros_env, wait_for
+from rcm_sim_node.metrics import score_episode
+from rcm_sim_node.replay import read_results, topic_counts
+
+def offline_greedy(data: Path, checkpoint: Path, split: str, n: int) -> tuple[list[dict], dict[str, list[str]]]:
+    ds = R2RDataset(data, (split,))
+    model, vocab, _ = load_model(checkpoint, "navigator", Navigator, NavigatorConfig, ds.feature_dim)
+    model.eval()
+    eps = ds.splits[split][:n]
+    with torch.no_grad():
+        res = NavigatorAgent(model, vocab).rollout(PanoramicEnv(ds), eps, "greedy").results
+    trajs = {r["instr_id"]: [t[0] for t in r["trajectory"]] for r in res}
+    return [score_episode(e, trajs[e.instr_id], ds).as_dict() for e in eps], trajs
+
+
+def test_dataset_mode_parity_recorder_and_replay(tiny_world: Path, tiny_models: dict, tmp_path: Path,
+                                                 domain_id: int) -> None:
+    n = len(R2RDataset(tiny_world, ("val_unseen",), load_features=False).splits["val_unseen"])
+    run = run_stack(tiny_world, "val_unseen", n, tmp_path / "run", str(tiny_models["navigator"]),
+                    str(tiny_models["critic"]), domain_id, timeout=180)
+    eps = run["episodes"]
+    assert len(eps) == n and all(e["status"] in ("stopped", "step_limit") for e in eps)
+    # parity: the same trajectories and metrics as the offline evaluator, greedy
+    offline, trajs = offline_greedy(tiny_world, tiny_models["navigator"], "val_unseen", n)
+    dds = {r["instr_id"]: [t[0] for t in r["trajectory"]] for r in run["results"]}
+    assert dds == trajs
+    want = summarize_run([{**o, "critic_score": math.nan} for o in offline])
+    for key in ("nav_error", "success", "oracle_success", "path_length", "spl", "ndtw", "sdtw", "cls"):
+        assert run["summary"][key] == pytest.approx(want[key], abs=1e-9), key
+    assert all(0.0 <= e["critic_score"] <= 1.0 for e in eps)
+    # the recorder: every topic, counts equal to what was published
+    counts = {k.lstrip("/"): v for k, v in topic_counts(run["bag"]).items()}
+    decisions = sum(int(e["steps"]) + (e["status"] == "stopped") for e in eps)
+    assert counts["observation"] == counts["cmd_move"] == decisions
+    assert counts["instruction"] == counts["episode_result"] == counts["trajectory"] == counts["critic_score"] == n
+    meta = (run["bag"] / "metadata.yaml").read_text()
+    assert "version: 9" in meta and "mcap" in meta and "transient_local" in meta.lower().replace("durability: 1", "")
+    assert [r["instr_id"] for r in read_results(run["bag"])] == [e["instr_id"] for e in eps]
+    # replay as fast as possible into a fresh domain; a listener counts what arrives
+    replay_domain = (domain_id + 45) % 90 + 10
+    listener = subprocess.Popen([sys.executable, "-c", LISTENER, "observation", "3"], env=ros_env(replay_domain),
+                                stdout=subprocess.PIPE, text=True)
+    time.sleep(2.0)
+    rep = subprocess.run([sys.executable, "-m", "rcm_sim_node.replay", str(run["bag"]), "--fast", "--summary",
+                          str(tmp_path / "summary"), "--data", str(tiny_world)], env=ros_env(replay_domain),
+                         capture_output=True, text=True, timeout=120)
+    assert rep.returncode == 0, rep.stderr
+    out, _ = listener.communicate(timeout=60)
+    assert int(out.strip()) == counts["observation"]
+    assert (tmp_path / "summary" / "episode.png").stat().st_size > 1000
+    assert "| 1 |" in (tmp_path / "summary" / "summary.md").read_text()
+
+
+LISTENER = """
+import sys, time, rclpy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rcm_interfaces_py import topics as T
+rclpy.init()
+node = rclpy.create_node('listener')
+keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+count = [0]
+last = [time.monotonic()]
+def cb(msg):
+    count[0] += 1
+    last[0] = time.monotonic()
+node.create_subscription(T.msg_class(sys.argv[1]), sys.argv[1], cb, keep_all)
+idle = float(sys.argv[2])
+start = time.monotonic()
+while time.monotonic() - (last[0] if count[0] else start) < (idle if count[0] else 60):
+    rclpy.spin_once(node, timeout_sec=0.05)
+print(count[0])
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def _statuses(stack: Stack) -> str:
+    return "\n".join(p.output() for p in stack.procs.values())
+
+
+def test_free_mode_and_bad_instructions(tiny_world: Path, tiny_models: dict, tmp_path: Path, domain_id: int) -> None:
+    stack = Stack(domain_id, tmp_path / "logs")
+    env = ros_env(domain_id)
+    try:
+        stack.start("critic", {"checkpoint": str(tiny_models["critic"])})
+        stack.start("navigator", {"checkpoint": str(tiny_models["navigator"])})
+        stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "mode": "free",
+                            "results_file": str(tmp_path / "free.json")})
+        assert wait_for(lambda: "ready (free mode)" in stack.procs["sim"].output(), 60)
+        assert wait_for(lambda: "ready:" in stack.procs["navigator"].output(), 60)
+        def say(text: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
+            return subprocess.run([sys.executable, "-m", "rcm_sim_node.say", text, "--timeout", str(timeout)],
+                                  env=env, capture_output=True, text=True, timeout=90)
+
+        ok = say("Walk past the sofa, turn left into the kitchen and stop by the fridge.")
+        assert ok.returncode == 0, ok.stderr + _statuses(stack)
+        assert "critic score 0." in ok.stdout and "moves" in ok.stdout
+        for k, (bad, reason) in enumerate((("", "is empty"), ("   \t  ", "is empty"))):
+            r = say(bad, timeout=5.0)
+            assert r.returncode == 1 and "rejected instruction" in r.stderr  # no episode starts
+            sim_log = stack.procs["sim"].output()
+            assert sim_log.count(f"rejected instruction: instruction {reason}") >= 1 + k
+        big = subprocess.run([sys.executable, "-c", PUBLISH], input="x" * 1_000_000, env=env, text=True, timeout=60)
+        assert big.returncode == 0
+        assert wait_for(lambda: "rejected instruction: instruction of 1000000 characters exceeds 4096"
+                        in stack.procs["sim"].output(), 20)
+        assert wait_for(lambda: "ignored instruction: instruction of 1000000 characters exceeds"
+                        in stack.procs["navigator"].output(), 20)
+        # control characters and non-ASCII text: normalised, reported, and served
+        weird = subprocess.run([sys.executable, "-c", PUBLISH], input="Gehe zur Küche\x07 und\x00 halte an — 停止",
+                               env=env, text=True, timeout=60)
+        assert weird.returncode == 0
+        assert wait_for(lambda: "instruction normalised" in stack.procs["sim"].output(), 20)
+        assert wait_for(lambda: "not in the vocabulary" in stack.procs["navigator"].output(), 20)
+        assert wait_for(lambda: "(free2) " in stack.procs["sim"].output(), 30)
+        again = say("Turn around and walk into the hallway.")
+        assert again.returncode == 0
+        done = json.loads((tmp_path / "free.json").read_text())["episodes"]
+        assert len(done) >= 3 and all(math.isnan(e["success"]) for e in done)  # no goal, no success metric
+        assert all(p.alive() for p in stack.procs.values())
+    finally:
+        stack.stop_all()
+
+
+PUBLISH = """
+import sys, time, rclpy
+from std_msgs.msg import String
+from rcm_interfaces_py import topics as T
+text = sys.stdin.read()
+rclpy.init()
+node = rclpy.create_node('publish_once')
+pub = node.create_publisher(String, T.INSTRUCTION, T.qos(T.INSTRUCTION))
+end = time.monotonic() + 10
+while pub.get_subscription_count() < 2 and time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.05)
+pub.publish(String(data=text))
+time.sleep(2.0)
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+BAD_MOVER = """
+import sys, time, rclpy
+from rcm_interfaces_py import topics as T
+from rcm_interfaces_py.codecs import decode_observation, encode_move
+from rcm_interfaces_py.messages import MoveCommand
+rclpy.init()
+node = rclpy.create_node('bad_mover')
+pub = node.create_publisher(T.msg_class(T.MOVE), T.MOVE, T.qos(T.MOVE))
+seen = []
+node.create_subscription(T.msg_class(T.OBSERVATION), T.OBSERVATION, lambda m: seen.append(decode_observation(m)),
+                         T.qos(T.OBSERVATION))
+end = time.monotonic() + 30
+while pub.get_subscription_count() == 0 and time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.05)
+pub.publish(encode_move(MoveCommand(0, 0, 0)))  # before any episode (the sim waits 1 s once all are matched)
+end = time.monotonic() + 60
+while not seen and time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.05)
+o = seen[-1]
+for cmd in (MoveCommand(o.episode + 5, o.step, 0), MoveCommand(o.episode, o.step + 3, 0),
+            MoveCommand(o.episode, o.step, len(o.candidates) + 1)):
+    pub.publish(encode_move(cmd))
+    time.sleep(0.2)
+    rclpy.spin_once(node, timeout_sec=0.05)
+pub.publish(encode_move(MoveCommand(o.episode, o.step, 0)))  # a valid STOP ends the episode
+time.sleep(1.0)
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def test_bad_moves_wrong_features_and_absent_critic(tiny_world: Path, tiny_models: dict, tmp_path: Path,
+                                                    domain_id: int) -> None:
+    stack = Stack(domain_id, tmp_path / "logs")
+    try:
+        sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "num_episodes": 2,
+                                  "move_timeout_s": 4.0, "critic_timeout_s": 0.5, "wait_for_navigator_s": 30.0,
+                                  "exit_when_done": True, "results_file": str(tmp_path / "r.json")})
+        mover = subprocess.Popen([sys.executable, "-c", BAD_MOVER], env=ros_env(domain_id))
+        assert mover.wait(90) == 0
+        assert stack.wait("sim", 60) == 0, sim.output()
+    finally:
+        stack.stop_all()
+    log = sim.output()
+    assert "arrived while no episode is running" in log or "no episode is running" in log
+    assert "but episode 1 is running" in log
+    assert "stale move for step 3" in log
+    assert "out of range" in log
+    eps = json.loads((tmp_path / "r.json").read_text())["episodes"]
+    assert eps[0]["status"] == "stopped" and eps[0]["reason"] == "critic score missing"
+    assert math.isnan(eps[0]["critic_score"]) and eps[0]["steps"] == 0
+    assert eps[1]["status"] == "timeout" and eps[1]["success"] == 0.0  # nobody answered the second one
+
+
+def test_wrong_feature_size_is_reported(tiny_models: dict, tmp_path: Path, domain_id: int) -> None:
+    from rcm_sim_node.world.generate import PRESETS, generate
+    from dataclasses import replace
+    world16 = tmp_path / "w16"
+    generate(world16, replace(PRESETS["tiny"], render=replace(PRESETS["tiny"].render, feature_dim=16)), verbose=False)
+    stack = Stack(domain_id, tmp_path / "logs")
+    try:
+        nav = stack.start("navigator", {"checkpoint": str(tiny_models["navigator"])})
+        sim = stack.start("sim", {"data_dir": str(world16), "split": "val_unseen", "num_episodes": 1,
+                                  "move_timeout_s": 3.0, "critic_timeout_s": 0.2, "exit_when_done": True})
+        assert stack.wait("sim", 90) == 0, sim.output()
+        assert nav.alive()
+    finally:
+        stack.stop_all()
+    assert "feature dimension 16, the loaded model expects 32" in nav.output()
+    assert "timed out as failed" in sim.output()
+
+
+def test_navigator_killed_mid_episode_then_restarted(tiny_world: Path, tiny_models: dict, tmp_path: Path,
+                                                    domain_id: int) -> None:
+    stack = Stack(domain_id, tmp_path / "logs")
+    results = tmp_path / "r.json"
+    try:
+        stack.start("critic", {"checkpoint": str(tiny_models["critic"])})
+        nav = stack.start("navigator", {"checkpoint": str(tiny_models["navigator"])})
+        sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "num_episodes": 8,
+                                  "move_timeout_s": 3.0, "exit_when_done": True, "results_file": str(results)})
+        assert wait_for(lambda: "ready:" in nav.output(), 60)
+        assert wait_for(lambda: results.exists(), 60)  # the first episode has been served
+        os.killpg(nav.proc.pid, signal.SIGKILL)
+        nav.proc.wait()
+        assert wait_for(lambda: "timed out as failed" in sim.output(), 30) or stack.wait("sim", 0) == 0
+        stack.start("navigator", {"checkpoint": str(tiny_models["navigator"])}, name="navigator2")
+        assert stack.wait("sim", 120) == 0, sim.output()
+    finally:
+        stack.stop_all()
+    eps = json.loads(results.read_text())["episodes"]
+    assert len(eps) == 8
+    statuses = [e["status"] for e in eps]
+    assert "timeout" in statuses
+    assert statuses[-1] in ("stopped", "step_limit")  # served normally after the restart
+    assert all(e["success"] == 0.0 for e in eps if e["status"] == "timeout")
+
+
+def test_recorder_sigterm_leaves_a_readable_bag(tiny_world: Path, tiny_models: dict, tmp_path: Path,
+                                                domain_id: int) -> None:
+    stack = Stack(domain_id, tmp_path / "logs")
+    bag = tmp_path / "bag"
+    try:
+        rec = stack.start("recorder", args=["-o", str(bag)])
+        stack.start("navigator", {"checkpoint": str(tiny_models["navigator"])})
+        sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "num_episodes": 50,
+                                  "critic_timeout_s": 0.1})
+        assert wait_for(lambda: "episode 2 " in sim.output(), 90), sim.output()
+        rec.proc.send_signal(signal.SIGTERM)  # mid-run
+        assert rec.proc.wait(30) == 0
+    finally:
+        stack.stop_all()
+    counts = topic_counts(bag)
+    assert counts["/observation"] > 0 and counts["/episode_result"] >= 2
+    assert len(read_results(bag)) == counts["/episode_result"]
+    assert np.isfinite([r["nav_error"] for r in read_results(bag)]).all()
