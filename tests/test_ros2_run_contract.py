@@ -14,17 +14,23 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 EXECUTABLES = {
     "rcm_interfaces_py": set(),
-    "rcm_sim_node": {"rcm_world", "rcm_eval", "rcm_baselines"},
-    "rcm_navigator_node": set(),
-    "rcm_critic_node": set(),
-    "rcm_trainer": set(),
+    "rcm_sim_node": {"rcm_world", "rcm_eval", "rcm_baselines", "rcm_sim_node", "rcm_record", "rcm_replay",
+                     "rcm_demo", "rcm_say"},
+    "rcm_navigator_node": {"rcm_navigator_node"},
+    "rcm_critic_node": {"rcm_critic_node"},
+    "rcm_trainer": {"rcm_train"},
 }
+
+
+NODES = {"rcm_sim_node": "data_dir:=/nonexistent/world", "rcm_navigator_node": "checkpoint:=/nonexistent.pt",
+         "rcm_critic_node": "checkpoint:=/nonexistent.pt"}
 
 
 def _check_prefix(prefix: Path) -> None:
     code = ("import sys, ament_index_python as a\n"
             "for p in sys.argv[1:]: print(p, a.get_package_prefix(p), a.get_package_share_directory(p))")
-    env = {**os.environ, "AMENT_PREFIX_PATH": f"{prefix}{os.pathsep}{os.environ.get('AMENT_PREFIX_PATH', '')}"}
+    env = {**os.environ, "ROS_DOMAIN_ID": str(10 + os.getpid() % 90),
+           "AMENT_PREFIX_PATH": f"{prefix}{os.pathsep}{os.environ.get('AMENT_PREFIX_PATH', '')}"}
     out = subprocess.run([sys.executable, "-c", code, *EXECUTABLES], env=env, capture_output=True, text=True,
                          check=True).stdout.split("\n")
     found = {line.split()[0]: line.split()[1:] for line in out if line}
@@ -36,8 +42,13 @@ def _check_prefix(prefix: Path) -> None:
         present = {f.name for f in lib.iterdir() if f.is_file() and os.access(f, os.X_OK)} if lib.is_dir() else set()
         assert present == exes, pkg
         for exe in exes:  # each resolves to exactly one file and runs
-            run = subprocess.run([str(lib / exe), "--help"], env=env, capture_output=True, text=True, timeout=60)
-            assert run.returncode == 0 and "usage" in run.stdout.lower(), (exe, run.stderr)
+            if exe in NODES:  # a node: a bad parameter makes it exit with a readable line, after a real start
+                run = subprocess.run([str(lib / exe), "--ros-args", "-p", NODES[exe]], env=env, capture_output=True,
+                                     text=True, timeout=120)
+                assert run.returncode == 1 and exe in run.stderr and "Traceback" not in run.stderr, run.stderr
+            else:
+                run = subprocess.run([str(lib / exe), "--help"], env=env, capture_output=True, text=True, timeout=60)
+                assert run.returncode == 0 and "usage" in run.stdout.lower(), (exe, run.stderr)
 
 
 def test_venv_install_layout() -> None:

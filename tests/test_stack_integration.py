@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from rcm_navigator_node.agent import NavigatorAgent
 from rcm_navigator_node.checkpoint import load_model
 from rcm_navigator_node.model import Navigator, NavigatorConfig
@@ -25,6 +24,7 @@ from rcm_sim_node.env import PanoramicEnv
 from rcm_sim_node.launch import Stack, ros_env, wait_for
 from rcm_sim_node.metrics import score_episode
 from rcm_sim_node.replay import read_results, topic_counts
+
 
 def offline_greedy(data: Path, checkpoint: Path, split: str, n: int) -> tuple[list[dict], dict[str, list[str]]]:
     ds = R2RDataset(data, (split,))
@@ -218,8 +218,9 @@ def test_bad_moves_wrong_features_and_absent_critic(tiny_world: Path, tiny_model
 
 
 def test_wrong_feature_size_is_reported(tiny_models: dict, tmp_path: Path, domain_id: int) -> None:
-    from rcm_sim_node.world.generate import PRESETS, generate
     from dataclasses import replace
+
+    from rcm_sim_node.world.generate import PRESETS, generate
     world16 = tmp_path / "w16"
     generate(world16, replace(PRESETS["tiny"], render=replace(PRESETS["tiny"].render, feature_dim=16)), verbose=False)
     stack = Stack(domain_id, tmp_path / "logs")

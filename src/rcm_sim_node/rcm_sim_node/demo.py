@@ -62,6 +62,7 @@ def run_stack(data: Path, split: str, episodes: int, out: Path, navigator: str =
     data_out = json.loads(results_file.read_text())
     return {"summary": summarize_run(data_out["episodes"]), "episodes": data_out["episodes"],
             "results": data_out["results"], "bag": bag if record else None, "wall_seconds": wall,
+            "decision_latency_s": data_out.get("decision_latency_s", []), "logs": stack.log_dir,
             "domain_id": stack.domain_id}
 
 

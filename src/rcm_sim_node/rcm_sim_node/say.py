@@ -12,11 +12,11 @@ import sys
 import time
 
 import rclpy
+from rcm_interfaces_py.codecs import decode_observation, decode_result
+from rcm_interfaces_py.messages import InstructionError, instruction_key, normalize_instruction
 from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
-from rcm_interfaces_py.codecs import decode_observation, decode_result
-from rcm_interfaces_py.messages import InstructionError, instruction_key, normalize_instruction
 
 
 def main(argv: list[str] | None = None) -> int:

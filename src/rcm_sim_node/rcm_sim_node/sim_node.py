@@ -102,6 +102,8 @@ class SimNode(Node):
         self.deadline = time.monotonic() + float(p["wait_for_navigator_s"])
         self.pending_result = None
         self.results: list[dict] = []
+        self.latencies: list[float] = []
+        self.obs_sent = 0.0
         self.episodes: list[dict] = []
         self.done = False
         self.create_timer(0.02, self.tick)
@@ -117,6 +119,7 @@ class SimNode(Node):
         self.pub_status.publish(String(data=text))
 
     def publish_obs(self, obs: Observation) -> None:
+        self.obs_sent = time.perf_counter()
         self.pub_obs.publish(encode_observation(obs))
         self.phase = "acting"
         self.deadline = time.monotonic() + float(self.p["move_timeout_s"])
@@ -160,17 +163,20 @@ class SimNode(Node):
         if self.p["results_file"]:
             path = Path(self.p["results_file"])
             tmp = path.with_suffix(".tmp")
-            tmp.write_text(json.dumps({"results": self.results, "episodes": self.episodes}, allow_nan=True))
+            tmp.write_text(json.dumps({"results": self.results, "episodes": self.episodes,
+                                       "decision_latency_s": self.latencies}, allow_nan=True))
             tmp.replace(path)
 
     # ------------------------------------------------------------ callbacks
     def on_move(self, msg) -> None:
+        received = time.perf_counter()
         try:
             cmd = decode_move(msg)
             obs = self.sim.apply(cmd)
         except (MessageError, MoveRejected) as e:
             self.status(f"rejected move: {e}", warn=True)
             return
+        self.latencies.append(received - self.obs_sent)  # observation published -> its move received
         if obs is not None:
             self.publish_obs(obs)
         else:

@@ -1,0 +1,97 @@
+"""Benchmark of the ROS 2 stack: per-step decision latency through the graph (observation published ->
+move received, p50 / p99) at D = the default and D = 2048, episodes per second through the whole stack,
+node start-up to ready, and the same step's in-process model time for comparison. Prints and writes JSON.
+
+    python bench/bench_stack.py --out bench/out/stack.json
+Models are the paper-sized navigator and critic (untrained: timing does not depend on the weights).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import statistics
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from rcm_navigator_node.decider import Decider
+from rcm_sim_node.demo import run_stack
+from rcm_sim_node.simulator import Simulator
+from rcm_sim_node.world.generate import PRESETS, generate
+from rcm_trainer.context import Context
+
+from rcm_trainer.config import load_config
+
+
+def _ready_seconds(log: Path) -> float | None:
+    """Process start (first log line of rclpy is later) to the node's 'ready' line, from the log stamps."""
+    text = log.read_text()
+    stamps = re.findall(r"\[(\d+\.\d+)\] \[\w+\]: ready", text)
+    return float(stamps[0]) if stamps else None
+
+
+def bench_dim(dim: int, episodes: int, work: Path) -> dict:
+    preset = PRESETS["tiny"] if dim is None else replace(PRESETS["tiny"], render=replace(PRESETS["tiny"].render,
+                                                                                     feature_dim=dim))
+    data = work / f"world{dim}"
+    generate(data, preset, seed=0, verbose=False)
+    ctx = Context.create(load_config(None, [f"common.data={data}", f"common.out={work / f'ck{dim}'}"]))
+    nav_path, critic_path = ctx.out / "nav.pt", ctx.out / "critic.pt"
+    ctx.save(nav_path, "navigator", ctx.new_navigator())
+    ctx.save(critic_path, "critic", ctx.new_critic())
+    # in-process model time for the same kind of step
+    sim = Simulator(ctx.dataset, "val_unseen", 10)
+    torch.set_num_threads(2)
+    decider = Decider(nav_path)
+    times = []
+    for _ in range(3):
+        instruction, obs = sim.start_next() or (None, None)
+        if obs is None:
+            break
+        decider.set_instruction(instruction)
+        while obs is not None:
+            t = time.perf_counter()
+            move = decider.decide(obs)
+            times.append(time.perf_counter() - t)
+            obs = sim.apply(move)
+        sim.finish("stopped")
+    t0 = time.time()
+    run = run_stack(data, "val_unseen", episodes, work / f"run{dim}", str(nav_path), str(critic_path), record=False)
+    lat = np.array(run["decision_latency_s"])
+    ready = {name: _ready_seconds(run["logs"] / f"{name}.log") for name in ("sim", "navigator", "critic")}
+    return {
+        "feature_dim": dim, "episodes": len(run["episodes"]), "decisions": int(lat.size),
+        "decision_latency_ms_p50": float(np.percentile(lat, 50) * 1e3),
+        "decision_latency_ms_p99": float(np.percentile(lat, 99) * 1e3),
+        "in_process_model_ms_p50": statistics.median(times) * 1e3,
+        "episodes_per_s": len(run["episodes"]) / run["wall_seconds"],
+        "stack_wall_seconds": run["wall_seconds"],
+        "startup_to_ready_s": {k: (v - t0 if v else None) for k, v in ready.items()},
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("bench/out/stack.json"))
+    ap.add_argument("--episodes", type=int, default=12)
+    args = ap.parse_args()
+    report = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for dim in (PRESETS["default"].render.feature_dim, 2048):
+            report[f"D{dim}"] = bench_dim(dim, args.episodes, Path(tmp))
+            r = report[f"D{dim}"]
+            print(f"D={dim}: decision latency p50 {r['decision_latency_ms_p50']:.1f} ms, p99 "
+                  f"{r['decision_latency_ms_p99']:.1f} ms (in-process model {r['in_process_model_ms_p50']:.1f} ms); "
+                  f"{r['episodes_per_s']:.2f} episodes/s; ready after {r['startup_to_ready_s']}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=1))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,311 @@
+"""Models, losses and rewards of RCM + SIL against hand-computed values; checkpoints; SIL's blindness
+to goals; the trainer's stages and data-parallel training on the tiny world."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import small_config
+from rcm_critic_node.speaker import CriticConfig, MatchingCritic
+from rcm_navigator_node.agent import Rollout
+from rcm_navigator_node.checkpoint import CheckpointError, load_model, save_checkpoint
+from rcm_navigator_node.language import EOS, PAD, UNK, Vocabulary, load_glove, tokenize
+from rcm_navigator_node.model import Attention, Navigator, NavigatorConfig
+from rcm_trainer.reinforce import advantages, discounted_returns, extrinsic_rewards, reinforce_loss
+
+from rcm_trainer.config import RLConfig, load_config
+
+
+def _rollout(distances: list[list[float]], final: list[float], active: list[list[bool]]) -> Rollout:
+    ro = Rollout()
+    ro.distance = [np.array(d, float) for d in distances]
+    ro.final_distance = np.array(final, float)
+    ro.active = [np.array(a) for a in active]
+    return ro
+
+
+def test_extrinsic_reward_and_returns_by_hand() -> None:
+    # one episode: D = 6, 4, 5 before its three actions, 2 after (within 3 m: success bonus on the last)
+    # the second ends after one action at D = 7 -> 8 (no success)
+    ro = _rollout([[6, 7], [4, 8], [5, 8]], [2, 8], [[True, True], [True, False], [True, False]])
+    r = extrinsic_rewards(ro, 3.0)
+    np.testing.assert_allclose(r[:, 0], [2, -1, 3 + 1])
+    np.testing.assert_allclose(r[:, 1], [-1, 0, 0])
+    ret = discounted_returns(r, np.stack(ro.active), 0.95)
+    np.testing.assert_allclose(ret[:, 0], [2 + 0.95 * (-1 + 0.95 * 4), -1 + 0.95 * 4, 4])
+    np.testing.assert_allclose(ret[:, 1], [-1, 0, 0])
+
+
+def test_success_bonus_uses_at_most_three_metres() -> None:
+    ro = _rollout([[5.0]], [3.0], [[True]])
+    assert extrinsic_rewards(ro, 3.0)[0, 0] == pytest.approx(2.0 + 1.0)  # D <= 3 m (the paper's <=)
+
+
+def test_advantage_mixes_intrinsic_reward_and_baseline() -> None:
+    ro = _rollout([[6, 7], [4, 8], [5, 8]], [2, 8], [[True, True], [True, False], [True, False]])
+    r_intr = np.array([0.5, 0.1])
+    cfg = RLConfig(baseline=False)
+    a = advantages(ro, r_intr, cfg)
+    ret = discounted_returns(extrinsic_rewards(ro, 3.0), np.stack(ro.active), 0.95)
+    np.testing.assert_allclose(a[:, 0], ret[:, 0] + 2.0 * 0.5)
+    np.testing.assert_allclose(a[:, 1], [ret[0, 1] + 2.0 * 0.1, 0, 0])
+    only_extr = advantages(ro, r_intr, RLConfig(baseline=False, intrinsic=False))
+    np.testing.assert_allclose(only_extr, ret * np.stack(ro.active))
+    base = advantages(ro, r_intr, RLConfig(baseline=True))
+    np.testing.assert_allclose(base[0], a[0] - a[0].mean())  # step 0: both active
+    np.testing.assert_allclose(base[1:, 0], 0.0)  # a lone active episode has nothing to compare with
+
+
+def test_reinforce_loss_is_minus_advantage_times_log_prob() -> None:
+    ro = _rollout([[1, 1]], [1, 1], [[True, True]])
+    lp = torch.tensor([-0.5, -2.0], requires_grad=True)
+    ro.log_prob = [lp]
+    loss = reinforce_loss(ro, np.array([[2.0, -1.0]]), torch.device("cpu"))
+    assert float(loss.detach()) == pytest.approx(-(2.0 * -0.5 + -1.0 * -2.0) / 2)
+    loss.backward()
+    np.testing.assert_allclose(lp.grad.numpy(), [-1.0, 0.5])
+
+
+def test_attention_by_hand() -> None:
+    att = Attention(2, 2, 2)
+    with torch.no_grad():
+        att.w_q.weight.copy_(torch.eye(2))
+        att.w_x.weight.copy_(torch.eye(2))
+    q = torch.tensor([[1.0, 0.0]])
+    x = torch.tensor([[[1.0, 0.0], [0.0, 1.0], [2.0, 0.0]]])
+    with torch.no_grad():
+        out, w = att(q, x, torch.tensor([[True, True, False]]))
+    e = math.exp(1.0)
+    np.testing.assert_allclose(w[0].numpy(), [e / (e + 1), 1 / (e + 1), 0.0], rtol=1e-6)
+    np.testing.assert_allclose(out[0].numpy(), [e / (e + 1), 1 / (e + 1)], rtol=1e-6)
+
+
+def _tiny_critic(vocab_size: int = 9, d: int = 4) -> MatchingCritic:
+    torch.manual_seed(0)
+    return MatchingCritic(CriticConfig(vocab_size, d, 8, 16, 8, 16, 16, 0.0)).eval()
+
+
+def test_intrinsic_reward_is_length_normalised_probability() -> None:
+    critic = _tiny_critic()
+    panos, acts = torch.randn(2, 3, 36, 132), torch.randn(2, 3, 132)
+    steps = torch.tensor([3, 2])
+    tokens = torch.tensor([[4, 5, 6, EOS], [7, EOS, PAD, PAD]])
+    lengths = torch.tensor([4, 2])
+    with torch.no_grad():
+        logp = critic.token_log_probs(panos, acts, steps, tokens, lengths)
+        r = critic.intrinsic_reward(panos, acts, steps, tokens, lengths)
+        loss = critic.loss(panos, acts, steps, tokens, lengths)
+    assert (logp[1, 2:] == 0).all() and (logp[:, :2] < 0).all()
+    np.testing.assert_allclose(r.numpy(), [math.exp(float(logp[0].sum()) / 4), math.exp(float(logp[1].sum()) / 2)],
+                               rtol=1e-5)
+    assert ((r > 0) & (r < 1)).all()
+    assert float(loss) == pytest.approx(-float(logp.sum()) / 6, rel=1e-5)
+    # steps beyond a trajectory's length do not change its reward (masked)
+    panos2 = panos.clone()
+    panos2[1, 2] = 100.0
+    with torch.no_grad():
+        assert float(critic.intrinsic_reward(panos2, acts, steps, tokens, lengths)[1]) == pytest.approx(float(r[1]))
+
+
+def test_navigator_masks_padding_and_both_variants_run() -> None:
+    for cross in (True, False):
+        torch.manual_seed(0)
+        nav = Navigator(NavigatorConfig(9, 4, 8, 16, 16, 8, 8, 8, 8, 0.0, cross_modal=cross)).eval()
+        words, wmask = nav.encode(torch.tensor([[4, 5, EOS]]), torch.tensor([3]))
+        state = nav.init_state(1, torch.device("cpu"))
+        cand = torch.randn(1, 4, 132)
+        mask = torch.tensor([[True, True, True, False]])
+        logits, _ = nav.step(words, wmask, torch.randn(1, 36, 132), cand, mask, torch.zeros(1, 132), state)
+        assert logits.shape == (1, 4) and torch.isinf(logits[0, 3]) and torch.isfinite(logits[0, :3]).all()
+    assert not hasattr(nav, "visual_attention") or nav.visual_attention is None
+
+
+def test_tokenizer_vocabulary_and_truncation() -> None:
+    vocab = Vocabulary.build(["walk to the sofa", "walk to the door", "the sofa"], min_count=2)
+    assert vocab.words[:4] == ["<PAD>", "<UNK>", "<BOS>", "<EOS>"]
+    assert set(vocab.words[4:]) == {"walk", "to", "the", "sofa"}
+    assert vocab.encode("Walk to the door!") == [vocab.index["walk"], vocab.index["to"], vocab.index["the"], UNK,
+                                                 vocab.index["!"] if "!" in vocab.index else UNK, EOS]
+    long = " ".join(["walk"] * 200)
+    assert len(vocab.encode(long)) == 80 and vocab.encode(long)[-1] == EOS
+    assert tokenize("Go\x07 past — the café.") == ["go", "past", "the", "caf", "."]
+    with pytest.raises(ValueError, match="must start with"):
+        Vocabulary(["a", "b"])
+
+
+def test_glove_loading_and_errors(tmp_path: Path) -> None:
+    vocab = Vocabulary.build(["walk to the sofa"], min_count=1)
+    good = tmp_path / "glove.txt"
+    good.write_text("sofa 1 2 3\nzebra 4 5 6\n")
+    table = load_glove(good, vocab, 3)
+    np.testing.assert_array_equal(table[vocab.index["sofa"]], [1, 2, 3])
+    assert (table[PAD] == 0).all()
+    with pytest.raises(FileNotFoundError, match="GloVe file not found"):
+        load_glove(tmp_path / "missing.txt", vocab, 3)
+    bad = tmp_path / "bad.txt"
+    bad.write_text("sofa 1 2\n")
+    with pytest.raises(ValueError, match="line 1: expected a word and 3 numbers"):
+        load_glove(bad, vocab, 3)
+    bad.write_text("sofa 1 x 3\n")
+    with pytest.raises(ValueError, match="not a number"):
+        load_glove(bad, vocab, 3)
+
+
+def test_checkpoint_round_trip_and_refusals(tmp_path: Path) -> None:
+    vocab = Vocabulary.build(["walk to the sofa"], min_count=1)
+    cfg = NavigatorConfig(len(vocab), 4, 8, 16, 16, 8, 8, 8, 8)
+    nav = Navigator(cfg)
+    path = tmp_path / "nav.pt"
+    save_checkpoint(path, "navigator", nav, cfg, vocab)
+    back, v2, blob = load_model(path, "navigator", Navigator, NavigatorConfig, feature_dim=4, vocab=vocab)
+    assert v2 == vocab and blob["feature_dim"] == 4
+    for a, b in zip(nav.state_dict().values(), back.state_dict().values()):
+        assert torch.equal(a, b)
+    with pytest.raises(CheckpointError, match="dimension 4, the data has 2048"):
+        load_model(path, "navigator", Navigator, NavigatorConfig, feature_dim=2048)
+    with pytest.raises(CheckpointError, match="holds a 'navigator' model, expected 'critic'"):
+        load_model(path, "critic", MatchingCritic, CriticConfig)
+    with pytest.raises(CheckpointError, match="vocabulary"):
+        load_model(path, "navigator", Navigator, NavigatorConfig, vocab=Vocabulary.build(["x y"], 1))
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "rcm-checkpoint/1", "obj": Path("x")}, evil)  # an arbitrary object: no unpickling
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_model(evil, "navigator", Navigator, NavigatorConfig)
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="junk.pt"):
+        load_model(tmp_path / "junk.pt", "navigator", Navigator, NavigatorConfig)
+
+
+def test_config_overrides_and_errors(tmp_path: Path) -> None:
+    cfg = load_config(None, ["rl.delta=3", "rl.intrinsic=false", "common.data=x"])
+    assert cfg.rl.delta == 3.0 and cfg.rl.intrinsic is False and cfg.common.data == "x"
+    with pytest.raises(ValueError, match="known stage and key"):
+        load_config(None, ["rl.nope=1"])
+    y = tmp_path / "c.yaml"
+    y.write_text("sil:\n  samples: 4\n")
+    assert load_config(y).sil.samples == 4
+    y.write_text("bogus:\n  a: 1\n")
+    with pytest.raises(ValueError, match="unknown stage 'bogus'"):
+        load_config(y)
+
+
+def test_sil_exploration_never_reads_paths_or_goals(tiny_world: Path, tmp_path: Path) -> None:
+    from rcm_sim_node.dataset import Episode
+    from rcm_trainer.context import Context
+    from rcm_trainer.sil import explore
+
+    ctx = Context.create(small_config(tiny_world, tmp_path))
+    nav, critic = ctx.new_navigator(), ctx.new_critic()
+    eps = ctx.dataset.splits["val_unseen"]
+    rng = np.random.default_rng(1)
+    graph_ids = {e.scan: ctx.dataset.graph(e.scan).ids for e in eps}
+    scrambled = [Episode(e.instr_id, e.path_id, e.scan,
+                         (e.start, *[str(rng.choice(graph_ids[e.scan])) for _ in range(3)]), e.heading, e.instruction)
+                 for e in eps]
+    stripped = [Episode(e.instr_id, e.path_id, e.scan, (e.start,), e.heading, e.instruction) for e in eps]
+    a = explore(ctx, nav, critic, eps, 3, seed=5)
+    b = explore(ctx, nav, critic, scrambled, 3, seed=5)
+    c = explore(ctx, nav, critic, stripped, 3, seed=5)
+    assert a.keys() == b.keys() == c.keys() == {e.instr_id for e in eps}
+    for k in a:
+        assert a[k].actions == b[k].actions == c[k].actions and a[k].score == b[k].score == c[k].score
+        assert a[k].episode.goal is None  # what the buffer keeps has no goal either
+    assert len({v.actions for v in a.values()}) > 1
+
+
+def test_stages_train_on_the_tiny_world(tiny_world: Path, tmp_path: Path) -> None:
+    from rcm_trainer.augment import augmented_episodes
+    from rcm_trainer.context import Context
+    from rcm_trainer.critic_stage import pretrain_critic
+    from rcm_trainer.reinforce import train_rl
+    from rcm_trainer.sil import train_sil
+    from rcm_trainer.supervised import train_supervised
+
+    cfg = small_config(tiny_world, tmp_path, "critic.iterations=10", "critic.lr=3e-3", "supervised.iterations=6",
+                       "rl.iterations=4",
+                       "sil.iterations=3", "sil.samples=2", "augment.paths_per_house=3", "common.eval_every=3")
+    ctx = Context.create(cfg)
+    critic, info = pretrain_critic(ctx)
+    assert info["val_seen_perplexity"] < len(ctx.vocab)  # learned something from the uniform start
+    assert not any(p.requires_grad for p in critic.parameters())
+    aug = augmented_episodes(ctx, critic)
+    assert aug and all(e.instruction and e.goal for e in aug)
+    nav = ctx.new_navigator()
+    before = {k: v.clone() for k, v in nav.state_dict().items()}
+    sl = train_supervised(ctx, nav, "sl", aug)
+    assert sl.iterations >= 3 and (ctx.out / "sl.log.jsonl").exists()
+    assert any(not torch.equal(before[k], v) for k, v in nav.state_dict().items()) or sl.best_iteration == 0
+    rl = train_rl(ctx, nav, critic, "rl")
+    assert np.isfinite(rl.best_score)
+    result, explored = train_sil(ctx, nav, critic, "sil_unseen", "val_unseen")
+    assert explored["explored"] == len(ctx.dataset.splits["val_unseen"]) and result.iterations == 3
+
+
+def test_resume_continues_from_the_saved_state(tiny_world: Path, tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.supervised import train_supervised
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "supervised.iterations=4", "common.eval_every=2",
+                                      "supervised.patience=100"))
+    train_supervised(ctx, ctx.new_navigator(), "sl")
+    first = (tmp_path / "sl.log.jsonl").read_text().count('"loss"')
+    ctx.cfg.supervised.iterations = 6
+    res = train_supervised(ctx, ctx.new_navigator(), "sl")
+    lines = (tmp_path / "sl.log.jsonl").read_text().count('"loss"')
+    assert first == 4 and lines == 6 and res.iterations == 6  # two more, not six again
+
+
+DDP_SCRIPT = """
+import sys, torch
+import torch.distributed as dist
+sys.path[:0] = sys.argv[3].split(':')
+from conftest import small_config
+from rcm_navigator_node.agent import NavigatorAgent
+from rcm_trainer.context import Context, batches, fit
+from rcm_trainer.supervised import sl_loss
+dist.init_process_group('gloo')
+ctx = Context.create(small_config(sys.argv[1], sys.argv[2], 'common.threads=1'))
+torch.manual_seed(dist.get_rank())  # different initial weights: rank 0's are broadcast
+nav = ctx.new_navigator()
+agent = NavigatorAgent(nav, ctx.vocab)
+it = batches(ctx.dataset.splits['train'], 8, ctx.rng('sl'))  # each rank draws its own batches
+fit(ctx, 'sl', nav, 1e-3, 4, 100, lambda _: (sl_loss(agent, ctx, next(it)), {}), None, 'spl')
+init = {}
+torch.save({'final': nav.state_dict(), 'init': init}, f'{sys.argv[2]}/rank{dist.get_rank()}.pt')
+dist.destroy_process_group()
+"""
+
+
+def test_data_parallel_two_cpu_processes_train_and_agree(tiny_world: Path, tmp_path: Path) -> None:
+    script = tmp_path / "ddp_train.py"
+    script.write_text(DDP_SCRIPT)
+    here = str(Path(__file__).parent)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    run = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+                          str(29500 + os.getpid() % 1000), str(script), str(tiny_world), str(tmp_path),
+                          os.pathsep.join([here, *os.environ.get("PYTHONPATH", "").split(os.pathsep)])],
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    r0, r1 = (torch.load(tmp_path / f"rank{i}.pt", weights_only=True) for i in (0, 1))
+    for k in r0["final"]:
+        assert torch.equal(r0["final"][k], r1["final"][k]), k  # the ranks agree exactly
+    from rcm_trainer.context import Context
+    fresh = Context.create(small_config(tiny_world, tmp_path / "fresh"))
+    torch.manual_seed(0)
+    init = fresh.new_navigator().state_dict()  # rank 0's initial weights
+    assert any(not torch.equal(r0["final"][k], init[k]) for k in init)  # and they trained
+
+
+def test_small_config_helper_keeps_paper_defaults_elsewhere() -> None:
+    cfg = load_config()
+    assert (cfg.model.hidden, cfg.model.embedding_dim, cfg.model.dropout) == (512, 300, 0.5)
+    assert (cfg.rl.gamma, cfg.rl.delta, cfg.sil.samples, cfg.common.weight_decay) == (0.95, 2.0, 10, 5e-4)
+    assert replace(cfg.rl, lr=1e-5).lr == 1e-5
