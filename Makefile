@@ -11,7 +11,7 @@ export ROS_DOMAIN_ID ?= $(shell echo $$(( $$$$ % 90 + 10 )))
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: all install demo test world baselines bench lint clean colcon
+.PHONY: all install demo test world baselines bench results lint clean colcon
 
 all: install
 
@@ -38,7 +38,9 @@ world: $(DATA)/default/stats.json
 baselines: world
 	$(BIN)/rcm_baselines --data $(DATA)/default --out results/baselines
 
-demo: baselines
+# The main job: the three nodes and the recorder over DDS on val_unseen of the default world.
+demo: world
+	$(BIN)/rcm_demo --data $(DATA)/default --split val_unseen --episodes 20 --out demo_out
 
 test: install
 	$(BIN)/ruff check src tests bench tools
@@ -46,6 +48,12 @@ test: install
 
 bench: world
 	$(BIN)/python bench/bench_env.py --data $(DATA)/default --out bench/out/env.json
+	$(BIN)/python bench/bench_train.py --data $(DATA)/default --out bench/out/train.json
+	$(BIN)/python bench/bench_stack.py --out bench/out/stack.json
+
+# The paper's tables on the default world (3 seeds; about an hour on 2 cores).
+results: world
+	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/default --seeds 0 1 2 --results results
 
 lint: install
 	$(BIN)/ruff check src tests bench tools

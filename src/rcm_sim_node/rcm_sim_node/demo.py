@@ -51,7 +51,13 @@ def run_stack(data: Path, split: str, episodes: int, out: Path, navigator: str =
         stack.start("sim", {"data_dir": str(data), "split": split, "num_episodes": episodes, "exit_when_done": True,
                             "results_file": str(results_file), "observers": int(record), "wait_for_critic": True,
                             **(extra_sim or {})})
-        code = stack.wait("sim", timeout)
+        end = time.monotonic() + timeout
+        code = None
+        while code is None and time.monotonic() < end:
+            code = stack.wait("sim", 0.5)
+            for name, proc in stack.procs.items():  # a peer that died is an error now, not a timeout later
+                if name != "sim" and not proc.alive():
+                    raise RuntimeError(f"{name} exited with {proc.proc.returncode}: {proc.output()[-600:].strip()}")
         if code is None:
             raise RuntimeError(f"the simulator did not finish within {timeout:.0f} s; logs in {stack.log_dir}")
         if code != 0:

@@ -36,7 +36,7 @@ def _parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
 
-    def add(name: str, help_: str) -> argparse.ArgumentParser:
+    def add(name: str, help_: str) -> argparse.ArgumentParser:  # the options every training command shares
         p = sub.add_parser(name, help=help_)
         p.add_argument("--config", type=Path)
         p.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=VALUE")
@@ -68,6 +68,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("greedy", "sample", "beam"), default="greedy")
     p.add_argument("--critic", type=Path, help="needed for --mode beam")
     p.add_argument("--results-file", type=Path, help="write the trajectories (R2R submission format)")
+    p = sub.add_parser("export", help="store a checkpoint with float16 weights (what the nodes ship)")
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--kind", choices=("navigator", "critic"), required=True)
+    p.add_argument("--out", type=Path, required=True)
     return ap
 
 
@@ -90,6 +94,8 @@ def _init_distributed() -> None:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
+        if args.command == "export":
+            return export(args.checkpoint, args.kind, args.out)
         cfg = _config(args)
         _init_distributed()
         return _run(args, cfg)
@@ -147,6 +153,18 @@ def _run(args: argparse.Namespace, cfg) -> int:
         print(format_table({f"{args.checkpoint.name} ({args.mode})": summary}, title=args.split))
         if args.results_file:
             args.results_file.write_text(json.dumps(results))
+    return 0
+
+
+def export(path: Path, kind: str, out: Path) -> int:
+    """Half-precision copy for shipping (the nodes load it back into float32 modules)."""
+    from rcm_navigator_node.checkpoint import read_checkpoint
+    blob = read_checkpoint(path, kind)
+    blob["state_dict"] = {k: v.half() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
+    blob["extra"] = {**blob.get("extra", {}), "exported_from": str(path), "dtype": "float16"}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(blob, out)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
     return 0
 
 

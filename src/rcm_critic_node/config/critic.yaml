@@ -1,0 +1,7 @@
+# Parameters of the rcm_critic node (the defaults). Use: --ros-args --params-file critic.yaml
+rcm_critic:
+  ros__parameters:
+    # critic checkpoint; empty = the shipped default trained on the default world
+    checkpoint: ''
+    # torch device
+    device: cpu

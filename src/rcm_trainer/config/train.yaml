@@ -1,0 +1,57 @@
+# The trainer's defaults (rcm_trainer/config.py); pass a copy with --config and edit it.
+common:
+  data: data/default
+  out: runs/default
+  seed: 0
+  device: auto
+  threads: 2
+  batch_size: 64
+  max_steps: 10
+  min_word_count: 5
+  glove: ''
+  weight_decay: 0.0005
+  eval_every: 25
+  select_split: val_unseen
+  progress: true
+model:
+  embedding_dim: 300
+  hidden: 512
+  history_attention_dim: 256
+  text_attention_dim: 512
+  visual_attention_dim: 256
+  action_dim: 256
+  dropout: 0.5
+critic:
+  iterations: 100
+  lr: 0.0001
+  patience: 4
+augment:
+  enabled: true
+  paths_per_house: 24
+  sample: false
+supervised:
+  iterations: 100
+  lr: 0.0001
+  patience: 4
+rl:
+  iterations: 60
+  lr: 0.0001
+  gamma: 0.95
+  delta: 2.0
+  success_distance: 3.0
+  extrinsic: true
+  intrinsic: true
+  baseline: true
+  sl_weight: 0.0
+  entropy_weight: 0.0
+  patience: 4
+sil:
+  iterations: 30
+  lr: 0.0001
+  samples: 10
+  explore_split: train
+  explore_limit: 384
+  patience: 4
+inference:
+  beam_size: 5
+  speaker_weight: 0.95
