@@ -164,7 +164,6 @@ def test_parameter_files_match_the_declared_defaults() -> None:
     from pathlib import Path
 
     import yaml
-
     from rcm_critic_node.critic_node import PARAMETERS as CRITIC
     from rcm_navigator_node.navigator_node import PARAMETERS as NAVIGATOR
     from rcm_sim_node.sim_node import PARAMETERS as SIM
