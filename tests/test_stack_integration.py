@@ -54,9 +54,13 @@ def test_dataset_mode_parity_recorder_and_replay(tiny_world: Path, tiny_models: 
     assert all(0.0 <= e["critic_score"] <= 1.0 for e in eps)
     # the recorder: every topic, counts equal to what was published
     counts = {k.lstrip("/"): v for k, v in topic_counts(run["bag"]).items()}
+    published = json.loads((tmp_path / "run" / "results.json").read_text())["published"]
     decisions = sum(int(e["steps"]) + (e["status"] == "stopped") for e in eps)
-    assert counts["observation"] == counts["cmd_move"] == decisions
-    assert counts["instruction"] == counts["episode_result"] == counts["trajectory"] == counts["critic_score"] == n
+    assert counts["observation"] == published["observation"] >= decisions
+    assert counts["cmd_move"] == published["moves_received"] >= decisions
+    for topic in ("instruction", "episode_result", "trajectory"):
+        assert counts[topic] == published[topic] == n, topic
+    assert counts["critic_score"] == n
     meta = (run["bag"] / "metadata.yaml").read_text()
     assert "version: 9" in meta and "mcap" in meta and "transient_local" in meta.lower().replace("durability: 1", "")
     assert [r["instr_id"] for r in read_results(run["bag"])] == [e["instr_id"] for e in eps]
@@ -270,7 +274,7 @@ def test_recorder_sigterm_leaves_a_readable_bag(tiny_world: Path, tiny_models: d
         rec = stack.start("recorder", args=["-o", str(bag)])
         stack.start("navigator", {"checkpoint": str(tiny_models["navigator"])})
         sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "num_episodes": 50,
-                                  "critic_timeout_s": 0.1})
+                                  "critic_timeout_s": 0.1, "observers": 1})  # the recorder is an observer
         assert wait_for(lambda: "episode 2 " in sim.output(), 90), sim.output()
         rec.proc.send_signal(signal.SIGTERM)  # mid-run
         assert rec.proc.wait(30) == 0

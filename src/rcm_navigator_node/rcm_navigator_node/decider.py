@@ -29,6 +29,7 @@ class _Episode:
     step: int
     state: tuple[torch.Tensor, torch.Tensor]
     prev: torch.Tensor
+    last_move: MoveCommand | None = None
 
 
 class Decider:
@@ -88,6 +89,9 @@ class Decider:
             self.waiting = obs
             return None
         ep = self.episode
+        if ep is not None and ep.serial == obs.episode and ep.last_move is not None \
+                and obs.step == ep.last_move.step:
+            return ep.last_move  # the simulator re-sent an observation: answer it the same way again
         if ep is None or ep.serial != obs.episode:
             if obs.step != 0:
                 raise ValueError(f"observation joins episode {obs.episode} at step {obs.step}; waiting for the next "
@@ -110,4 +114,5 @@ class Decider:
             action = int(logits.argmax(1))
         ep.prev = cand_t[:, action]
         ep.step += 1
-        return MoveCommand(obs.episode, obs.step, action)
+        ep.last_move = MoveCommand(obs.episode, obs.step, action)
+        return ep.last_move

@@ -50,6 +50,7 @@ PARAMETERS = {
     "scan": ("", "free mode: scan to start in (empty = the first scan)"),
     "start_viewpoint": ("", "free mode: start viewpoint (empty = where the last episode ended)"),
     "move_timeout_s": (10.0, "seconds to wait for a move before the episode is timed out as failed"),
+    "republish_s": (1.0, "re-send the current observation when no move came within this many seconds"),
     "critic_timeout_s": (3.0, "seconds to wait for the critic's score before publishing without it"),
     "wait_for_navigator_s": (60.0, "seconds to wait for a navigator before an episode starts"),
     "wait_for_critic": (False, "dataset mode: also wait for a critic subscribed to trajectory before starting"),
@@ -103,7 +104,10 @@ class SimNode(Node):
         self.pending_result = None
         self.results: list[dict] = []
         self.latencies: list[float] = []
-        self.obs_sent = 0.0
+        self.obs_sent = self.obs_resent = 0.0
+        self.last_obs_msg = None
+        self.published = {"observation": 0, "moves_received": 0, "instruction": 0, "trajectory": 0,
+                          "episode_result": 0}
         self.episodes: list[dict] = []
         self.done = False
         self.create_timer(0.02, self.tick)
@@ -119,8 +123,10 @@ class SimNode(Node):
         self.pub_status.publish(String(data=text))
 
     def publish_obs(self, obs: Observation) -> None:
-        self.obs_sent = time.perf_counter()
-        self.pub_obs.publish(encode_observation(obs))
+        self.obs_sent = self.obs_resent = time.perf_counter()
+        self.last_obs_msg = encode_observation(obs)
+        self.pub_obs.publish(self.last_obs_msg)
+        self.published["observation"] += 1
         self.phase = "acting"
         self.deadline = time.monotonic() + float(self.p["move_timeout_s"])
 
@@ -134,6 +140,7 @@ class SimNode(Node):
             return
         instruction, obs = nxt
         self.pub_instruction.publish(String(data=normalize_instruction(instruction)))
+        self.published["instruction"] += 1
         self.publish_obs(obs)
 
     def end_episode(self, status: str, reason: str = "") -> None:
@@ -142,12 +149,14 @@ class SimNode(Node):
             self.publish_result(self.sim.finish(status, reason))
             return
         self.pub_traj.publish(encode_trajectory(traj))
+        self.published["trajectory"] += 1
         self.pending_result = (traj.episode, status, reason)
         self.phase = "scoring"
         self.deadline = time.monotonic() + float(self.p["critic_timeout_s"])
 
     def publish_result(self, res) -> None:
         self.pub_result.publish(encode_result(res))
+        self.published["episode_result"] += 1
         self.results.append(self.sim.results_entry(res))
         self.episodes.append({"episode": res.episode, "instr_id": res.instr_id, "status": res.status,
                               "reason": res.reason, **res.metrics})
@@ -164,12 +173,14 @@ class SimNode(Node):
             path = Path(self.p["results_file"])
             tmp = path.with_suffix(".tmp")
             tmp.write_text(json.dumps({"results": self.results, "episodes": self.episodes,
-                                       "decision_latency_s": self.latencies}, allow_nan=True))
+                                       "decision_latency_s": self.latencies, "published": self.published},
+                                      allow_nan=True))
             tmp.replace(path)
 
     # ------------------------------------------------------------ callbacks
     def on_move(self, msg) -> None:
         received = time.perf_counter()
+        self.published["moves_received"] += 1
         try:
             cmd = decode_move(msg)
             obs = self.sim.apply(cmd)
@@ -230,9 +241,16 @@ class SimNode(Node):
                     self.status("no navigator found; starting anyway", warn=True)
                 self.start_next()
         elif self.phase == "starting":
-            if self.pub_obs.get_subscription_count() > int(self.p["observers"]) or now > self.deadline:
+            listening = self.pub_obs.get_subscription_count() > int(self.p["observers"])
+            if (listening and self.count_publishers(T.MOVE) > 0) or now > self.deadline:
                 obs, self.pending_obs = self.pending_obs, None
                 self.publish_obs(obs)
+        elif self.phase == "acting" and time.perf_counter() - self.obs_resent > float(self.p["republish_s"]) \
+                and now <= self.deadline:
+            # a reliable message can still miss a reader that matched after it was sent: send it again
+            self.obs_resent = time.perf_counter()
+            self.pub_obs.publish(self.last_obs_msg)
+            self.published["observation"] += 1
         elif self.phase == "acting" and now > self.deadline:
             self.status(f"episode {self.sim.active.serial}: no move within {self.p['move_timeout_s']} s; "
                         "timed out as failed", warn=True)
