@@ -25,6 +25,8 @@ rcm_sim:
     start_viewpoint: ''
     # seconds to wait for a move before the episode is timed out as failed
     move_timeout_s: 10.0
+    # re-send the current observation when no move came within this many seconds
+    republish_s: 1.0
     # seconds to wait for the critic's score before publishing without it
     critic_timeout_s: 3.0
     # seconds to wait for a navigator before an episode starts

@@ -56,7 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     node.create_subscription(String, T.STATUS, on_status, T.qos(T.STATUS))
     try:
         end = time.monotonic() + 10.0
-        while pub.get_subscription_count() == 0 and time.monotonic() < end:
+        peers = (T.OBSERVATION, T.RESULT, T.STATUS)  # the simulator's publishers our subscriptions need
+        while (pub.get_subscription_count() == 0 or not all(node.count_publishers(t) for t in peers)) \
+                and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
         end = time.monotonic() + 0.5
         while time.monotonic() < end:  # let our subscriptions match before the episode starts
