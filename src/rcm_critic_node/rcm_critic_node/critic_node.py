@@ -10,13 +10,12 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import rclpy
 import torch
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rcm_interfaces_py.codecs import MessageError, decode_trajectory, encode_score
 from rcm_interfaces_py.messages import CriticScore
+from rcm_interfaces_py.runner import run_node
 from rcm_navigator_node.checkpoint import CheckpointError, load_model
 from std_msgs.msg import String
 
@@ -75,22 +74,7 @@ class CriticNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    node = None
-    try:
-        node = CriticNode()
-        rclpy.spin(node)
-        return 0
-    except (CheckpointError, ValueError) as e:
-        print(f"rcm_critic_node: {e}", file=sys.stderr)
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    return run_node("rcm_critic_node", CriticNode, (CheckpointError, ValueError), argv)
 
 
 if __name__ == "__main__":

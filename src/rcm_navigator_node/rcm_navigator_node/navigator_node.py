@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import sys
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rcm_interfaces_py.codecs import MessageError, decode_observation, encode_move
 from rcm_interfaces_py.messages import InstructionError
+from rcm_interfaces_py.runner import run_node
 from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
@@ -72,22 +71,7 @@ class NavigatorNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    node = None
-    try:
-        node = NavigatorNode()
-        rclpy.spin(node)
-        return 0
-    except (CheckpointError, ValueError) as e:
-        print(f"rcm_navigator_node: {e}", file=sys.stderr)
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    return run_node("rcm_navigator_node", NavigatorNode, (CheckpointError, ValueError), argv)
 
 
 if __name__ == "__main__":

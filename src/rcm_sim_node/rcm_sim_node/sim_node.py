@@ -16,9 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rcm_interfaces_py.codecs import (
     MessageError,
@@ -29,6 +27,7 @@ from rcm_interfaces_py.codecs import (
     encode_trajectory,
 )
 from rcm_interfaces_py.messages import InstructionError, Observation, normalize_instruction
+from rcm_interfaces_py.runner import run_node
 from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
@@ -267,26 +266,15 @@ class SimNode(Node):
             self.phase = "idle"
 
 
+def _finished(node: SimNode) -> bool:
+    if node.done and node.p["exit_when_done"]:
+        time.sleep(0.3)  # let reliable results reach late subscribers before the node goes
+        return True
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    node = None
-    try:
-        node = SimNode()
-        while rclpy.ok() and not (node.done and node.p["exit_when_done"]):
-            rclpy.spin_once(node, timeout_sec=0.1)
-        if node.done:
-            time.sleep(0.3)  # let reliable results reach late subscribers before the node goes
-        return 0
-    except (DataError, ValueError, OSError) as e:
-        print(f"rcm_sim_node: {e}", file=sys.stderr)
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    return run_node("rcm_sim_node", SimNode, (DataError, ValueError, OSError), argv, _finished)
 
 
 if __name__ == "__main__":
