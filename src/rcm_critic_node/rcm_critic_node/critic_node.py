@@ -11,11 +11,10 @@ import sys
 from pathlib import Path
 
 import torch
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rcm_interfaces_py.codecs import MessageError, decode_trajectory, encode_score
 from rcm_interfaces_py.messages import CriticScore
-from rcm_interfaces_py.runner import run_node
+from rcm_interfaces_py.runner import declare_parameters, run_node
 from rcm_navigator_node.checkpoint import CheckpointError, load_model
 from std_msgs.msg import String
 
@@ -53,10 +52,8 @@ class TrajectoryScorer:
 class CriticNode(Node):
     def __init__(self) -> None:
         super().__init__("rcm_critic")
-        for name, (default, text) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=text))
-        self.scorer = TrajectoryScorer(self.get_parameter("checkpoint").value or None,
-                                       self.get_parameter("device").value)
+        p = declare_parameters(self, PARAMETERS)
+        self.scorer = TrajectoryScorer(p["checkpoint"] or None, p["device"])
         self.pub_score = self.create_publisher(T.msg_class(T.SCORE), T.SCORE, T.qos(T.SCORE))
         self.pub_status = self.create_publisher(String, T.STATUS, T.qos(T.STATUS))
         self.create_subscription(T.msg_class(T.TRAJECTORY), T.TRAJECTORY, self.on_trajectory, T.qos(T.TRAJECTORY))

@@ -1,4 +1,5 @@
-"""The one `main()` of the stack's nodes: init, construct, spin, clean shutdown in `finally`.
+"""What every node of the stack shares: parameter declaration, and the one `main()` (init, construct,
+spin, clean shutdown in `finally`).
 
 A construction error of the expected kinds (bad parameter, missing file) becomes one readable line on
 stderr and exit status 1, not a traceback. rclpy is imported here lazily, so the rest of this package
@@ -9,6 +10,15 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
+
+
+def declare_parameters(node, parameters: dict[str, tuple[object, str]]) -> dict[str, object]:
+    """Declare each `name: (default, description)` on the node; return the values in effect."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    for name, (default, text) in parameters.items():
+        node.declare_parameter(name, default, ParameterDescriptor(description=text))
+    return {name: node.get_parameter(name).value for name in parameters}
 
 
 def run_node(program: str, factory: Callable[[], object], errors: tuple[type[BaseException], ...],

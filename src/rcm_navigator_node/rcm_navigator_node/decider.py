@@ -17,7 +17,7 @@ from rcm_interfaces_py.messages import MoveCommand, Observation, instruction_key
 from rcm_sim_node.geometry import view_orientation
 
 from .checkpoint import load_model
-from .language import UNK, Vocabulary
+from .language import UNK
 from .model import Navigator, NavigatorConfig
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "assets" / "navigator_default.pt"
@@ -51,16 +51,6 @@ class Decider:
         self.episode: _Episode | None = None
         self.waiting: Observation | None = None  # an observation whose instruction has not arrived yet
         self.unknown_words = (0, 0)  # (unknown, total) tokens of the current instruction
-
-    @staticmethod
-    def from_model(model: Navigator, vocab: Vocabulary, mode: str = "greedy") -> Decider:
-        self = Decider.__new__(Decider)
-        self.device, self.model, self.vocab = torch.device("cpu"), model.eval(), vocab
-        self.feature_dim, self.checkpoint, self.mode = model.cfg.feature_dim, None, mode
-        self.generator = torch.Generator().manual_seed(0)
-        self.instruction = self.key = self.words = self.episode = self.waiting = None
-        self.unknown_words = (0, 0)
-        return self
 
     @torch.no_grad()
     def set_instruction(self, text: str) -> MoveCommand | None:

@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import sys
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rcm_interfaces_py.codecs import MessageError, decode_observation, encode_move
 from rcm_interfaces_py.messages import InstructionError
-from rcm_interfaces_py.runner import run_node
+from rcm_interfaces_py.runner import declare_parameters, run_node
 from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
@@ -32,9 +31,7 @@ PARAMETERS = {
 class NavigatorNode(Node):
     def __init__(self) -> None:
         super().__init__("rcm_navigator")
-        for name, (default, text) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=text))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = declare_parameters(self, PARAMETERS)
         self.decider = Decider(p["checkpoint"] or None, p["decision_mode"], int(p["seed"]), p["device"])
         self.pub_move = self.create_publisher(T.msg_class(T.MOVE), T.MOVE, T.qos(T.MOVE))
         self.pub_status = self.create_publisher(String, T.STATUS, T.qos(T.STATUS))

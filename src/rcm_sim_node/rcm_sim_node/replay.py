@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 
 from rosbags.rosbag2 import Reader
-from rosbags.typesys import Stores, get_typestore
 
 from rcm_interfaces_py import topics as T
 
@@ -93,7 +92,6 @@ def replay(bag: Path, fast: bool, ros_args: list[str], wait_s: float = 5.0) -> i
 
     rclpy.init(args=["rcm_replay", *ros_args])
     node = rclpy.create_node("rcm_replay")
-    store = get_typestore(Stores.ROS2_JAZZY)
     sent = 0
     try:
         with Reader(bag) as reader:
@@ -114,7 +112,6 @@ def replay(bag: Path, fast: bool, ros_args: list[str], wait_s: float = 5.0) -> i
                     QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.VOLATILE)
                 pubs[c.id] = node.create_publisher(cls, c.topic.lstrip("/"), profile)
-            del store
             end = time.monotonic() + wait_s  # discovery: give subscribers the chance to match first
             while time.monotonic() < end and not any(p.get_subscription_count() for p in pubs.values()):
                 time.sleep(0.05)

@@ -16,7 +16,6 @@ import sys
 import time
 from pathlib import Path
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rcm_interfaces_py.codecs import (
     MessageError,
@@ -27,7 +26,7 @@ from rcm_interfaces_py.codecs import (
     encode_trajectory,
 )
 from rcm_interfaces_py.messages import InstructionError, Observation, normalize_instruction
-from rcm_interfaces_py.runner import run_node
+from rcm_interfaces_py.runner import declare_parameters, run_node
 from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
@@ -74,10 +73,7 @@ def world_dir(preset: str, seed: int) -> Path:
 class SimNode(Node):
     def __init__(self) -> None:
         super().__init__("rcm_sim")
-        for name, (default, text) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=text))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
-        self.p = p
+        p = self.p = declare_parameters(self, PARAMETERS)
         data = Path(p["data_dir"]) if p["data_dir"] else world_dir(p["world_preset"], int(p["world_seed"]))
         dataset_mode = p["mode"] == "dataset"
         if p["mode"] not in ("dataset", "free"):

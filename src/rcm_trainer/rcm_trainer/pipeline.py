@@ -51,7 +51,7 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
         log(f"[seed {seed}] {name}: {timings[name]:.0f} s")
         return out
 
-    def navigator(name: str, build, cross_modal: bool = True):
+    def navigator(name: str, build):
         path = ctx.out / f"{name}.pt"
         if path.exists():
             return ctx.load_navigator(path)
@@ -131,8 +131,7 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
 
 def _jsonable(x):
     if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items() if k != "history"} | (
-            {"history": x["history"]} if "history" in x else {})
+        return {k: _jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [_jsonable(v) for v in x]
     if isinstance(x, (np.floating, np.integer)):
