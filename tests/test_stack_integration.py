@@ -113,9 +113,11 @@ def test_free_mode_and_bad_instructions(tiny_world: Path, tiny_models: dict, tmp
         stack.start("critic", {"checkpoint": str(tiny_models["critic"])})
         stack.start("navigator", {"checkpoint": str(tiny_models["navigator"])})
         stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "mode": "free",
+                            "wait_for_critic": True, "critic_timeout_s": 10.0,
                             "results_file": str(tmp_path / "free.json")})
         assert wait_for(lambda: "ready (free mode)" in stack.procs["sim"].output(), 60)
         assert wait_for(lambda: "ready:" in stack.procs["navigator"].output(), 60)
+        assert wait_for(lambda: "ready:" in stack.procs["critic"].output(), 60)
         def say(text: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
             return subprocess.run([sys.executable, "-m", "rcm_sim_node.say", text, "--timeout", str(timeout)],
                                   env=env, capture_output=True, text=True, timeout=90)

@@ -31,7 +31,7 @@ rcm_sim:
     critic_timeout_s: 3.0
     # seconds to wait for a navigator before an episode starts
     wait_for_navigator_s: 60.0
-    # dataset mode: also wait for a critic subscribed to trajectory before starting
+    # also wait for a critic subscribed to trajectory before an episode starts
     wait_for_critic: false
     # dataset mode: extra subscribers (e.g. a recorder) to wait for on observation and cmd_move
     observers: 0

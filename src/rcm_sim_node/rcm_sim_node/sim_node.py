@@ -51,7 +51,7 @@ PARAMETERS = {
     "republish_s": (1.0, "re-send the current observation when no move came within this many seconds"),
     "critic_timeout_s": (3.0, "seconds to wait for the critic's score before publishing without it"),
     "wait_for_navigator_s": (60.0, "seconds to wait for a navigator before an episode starts"),
-    "wait_for_critic": (False, "dataset mode: also wait for a critic subscribed to trajectory before starting"),
+    "wait_for_critic": (False, "also wait for a critic subscribed to trajectory before an episode starts"),
     "observers": (0, "dataset mode: extra subscribers (e.g. a recorder) to wait for on observation and cmd_move"),
     "exit_when_done": (False, "dataset mode: shut down after the last episode"),
     "results_file": ("", "write results (R2R submission format) and per-episode metrics here (JSON)"),
@@ -236,8 +236,10 @@ class SimNode(Node):
                     self.status("no navigator found; starting anyway", warn=True)
                 self.start_next()
         elif self.phase == "starting":
-            listening = self.pub_obs.get_subscription_count() > int(self.p["observers"])
-            if (listening and self.count_publishers(T.MOVE) > 0) or now > self.deadline:
+            extra = int(self.p["observers"])
+            listening = (self.pub_obs.get_subscription_count() > extra and self.count_publishers(T.MOVE) > 0
+                         and (not self.p["wait_for_critic"] or self.pub_traj.get_subscription_count() > extra))
+            if listening or now > self.deadline:
                 obs, self.pending_obs = self.pending_obs, None
                 self.publish_obs(obs)
         elif self.phase == "acting" and time.perf_counter() - self.obs_resent > float(self.p["republish_s"]) \
