@@ -22,8 +22,14 @@ $(VENV)/.deps: requirements.txt
 
 # A regular (not editable) install: editable wheels drop data_files, which carry the ament index
 # marker and the lib/<pkg>/ executables that `ros2 run` needs.
+# The one custom interface (the critic's scoring service), generated and compiled into the venv.
+MSGS := $(wildcard src/rcm_msgs/srv/*.srv) src/rcm_msgs/CMakeLists.txt src/rcm_msgs/package.xml tools/build_msgs.py
+$(VENV)/.msgs: $(VENV)/.deps $(MSGS)
+	$(BIN)/python tools/build_msgs.py --source src/rcm_msgs --build build/rcm_msgs
+	touch $@
+
 SOURCES := $(shell find src tools -name '*.py' -o -name '*.cfg' -o -name '*.xml' -o -name '*.yaml' -o -path '*/resource/*' | grep -v '/build/')
-$(VENV)/.installed: $(VENV)/.deps $(SOURCES)
+$(VENV)/.installed: $(VENV)/.msgs $(SOURCES)
 	$(BIN)/pip install -q --no-deps --no-build-isolation --force-reinstall $(addprefix ./src/,$(PKGS))
 	test -x $(BIN)/rcm_world
 	touch $@
@@ -59,7 +65,8 @@ lint: install
 	$(BIN)/ruff check src tests bench tools
 
 colcon: install
-	$(BIN)/colcon build --base-paths src --build-base build/colcon --install-base install
+	CMAKE_PREFIX_PATH=$(abspath $(VENV)) $(BIN)/colcon build --base-paths src --build-base build/colcon --install-base install \
+	  --cmake-args -DPython3_EXECUTABLE=$(abspath $(BIN))/python -DBUILD_TESTING=OFF
 
 clean:
 	rm -rf $(VENV) build install log src/*/build src/*/*.egg-info

@@ -14,6 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 EXECUTABLES = {
     "rcm_interfaces_py": set(),
+    "rcm_msgs": set(),
     "rcm_sim_node": {"rcm_world", "rcm_eval", "rcm_baselines", "rcm_sim_node", "rcm_record", "rcm_replay",
                      "rcm_demo", "rcm_say"},
     "rcm_navigator_node": {"rcm_navigator_node"},
@@ -61,9 +62,12 @@ def test_venv_install_layout() -> None:
 def test_colcon_build_layout(tmp_path: Path) -> None:
     colcon = shutil.which("colcon") or str(Path(sys.executable).parent / "colcon")
     build, install = tmp_path / "build", tmp_path / "install"
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    # the ROS underlay is the venv (as `make` sets it up): ament_cmake and rosidl come from there
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+           "AMENT_PREFIX_PATH": sys.prefix, "CMAKE_PREFIX_PATH": sys.prefix}
     run = subprocess.run([colcon, "--log-base", str(tmp_path / "log"), "build", "--base-paths", str(ROOT / "src"),
-                          "--build-base", str(build), "--install-base", str(install), "--merge-install"],
+                          "--build-base", str(build), "--install-base", str(install), "--merge-install",
+                          "--cmake-args", f"-DPython3_EXECUTABLE={sys.executable}", "-DBUILD_TESTING=OFF"],
                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout + run.stderr
     _check_prefix(install)

@@ -286,3 +286,106 @@ def test_recorder_sigterm_leaves_a_readable_bag(tiny_world: Path, tiny_models: d
     assert counts["/observation"] > 0 and counts["/episode_result"] >= 2
     assert len(read_results(bag)) == counts["/episode_result"]
     assert np.isfinite([r["nav_error"] for r in read_results(bag)]).all()
+
+
+SCORE_CLIENT = """
+import json, sys
+import numpy as np, rclpy
+from rcm_msgs.srv import ScoreTrajectory
+from rcm_interfaces_py.codecs import encode_trajectory
+from rcm_interfaces_py.messages import CompletedTrajectory
+from rcm_interfaces_py import topics as T
+batches = json.loads(sys.stdin.read())
+rclpy.init()
+node = rclpy.create_node("score_client")
+client = node.create_client(ScoreTrajectory, T.SCORE_SERVICE)
+assert client.wait_for_service(timeout_sec=60)
+out = []
+for batch in batches:
+    req = ScoreTrajectory.Request()
+    req.trajectories = [encode_trajectory(CompletedTrajectory(0, "x", e["instruction"], ["a"], np.load(e["panos"]),
+                                                              np.load(e["acts"]))) for e in batch]
+    future = client.call_async(req)
+    rclpy.spin_until_future_complete(node, future, timeout_sec=30)
+    r = future.result()
+    out.append({"ok": r.ok, "reason": r.reason, "scores": list(r.scores), "log_probs": list(r.log_probs),
+                "tokens": [int(t) for t in r.tokens]})
+print(json.dumps(out))
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def test_critic_scoring_service(tiny_models: dict, tmp_path: Path, domain_id: int) -> None:
+    from rcm_critic_node.critic_node import TrajectoryScorer
+
+    scorer = TrajectoryScorer(tiny_models["critic"])
+    f = scorer.feature_dim + 128
+    rng = np.random.default_rng(1)
+    entries, items = {}, []
+    for name, t, dim, text in (("a", 3, f, "walk to the kitchen"), ("b", 6, f, "go up the stairs and stop"),
+                               ("wrong", 2, f + 8, "stop")):
+        p, a = rng.standard_normal((t, 36, dim)).astype(np.float32), rng.standard_normal((t, dim)).astype(np.float32)
+        np.save(tmp_path / f"{name}_p.npy", p)
+        np.save(tmp_path / f"{name}_a.npy", a)
+        entries[name] = {"instruction": text, "panos": str(tmp_path / f"{name}_p.npy"),
+                         "acts": str(tmp_path / f"{name}_a.npy")}
+        items.append((p, a, text))
+    stack = Stack(domain_id, tmp_path / "logs")
+    try:
+        critic = stack.start("critic", {"checkpoint": str(tiny_models["critic"])})
+        assert wait_for(lambda: "ready:" in critic.output(), 60)
+        batches = [[entries["a"], entries["b"]], [entries["a"], entries["wrong"]], [], [entries["b"]]]
+        done = subprocess.run([sys.executable, "-c", SCORE_CLIENT], input=json.dumps(batches), env=ros_env(domain_id),
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr
+        good, wrong, empty, again = json.loads(done.stdout)
+        want = scorer.score_batch(items[:2])
+        assert good["ok"] and good["scores"] == pytest.approx(want[0], rel=1e-5)
+        assert good["log_probs"] == pytest.approx(want[1], rel=1e-5) and good["tokens"] == want[2]
+        assert not wrong["ok"] and "entry 1" in wrong["reason"] and "feature size" in wrong["reason"]
+        assert not wrong["scores"]
+        assert not empty["ok"] and "0 trajectories" in empty["reason"]
+        assert again["ok"] and again["scores"] == pytest.approx(want[0][1:], rel=1e-5)  # still serving
+        assert "rejected score_trajectory request: entry 1" in critic.output() and critic.alive()
+    finally:
+        stack.stop_all()
+
+
+def test_beam_mode_over_dds_walks_the_path_the_trainer_chooses(tiny_world: Path, tiny_models: dict, tmp_path: Path,
+                                                               domain_id: int) -> None:
+    from conftest import small_config
+    from rcm_trainer.beam import beam_search
+    from rcm_trainer.context import Context
+
+    n = 6
+    beam = {"decision_mode": "beam", "map_data_dir": str(tiny_world), "map_split": "val_unseen"}
+    run = run_stack(tiny_world, "val_unseen", n, tmp_path / "run", str(tiny_models["navigator"]),
+                    str(tiny_models["critic"]), domain_id, record=False, timeout=180, extra_navigator=beam)
+    ctx = Context.create(small_config(tiny_world, tmp_path / "offline"))
+    eps = ctx.dataset.splits["val_unseen"][:n]
+    offline = beam_search(ctx, ctx.load_navigator(tiny_models["navigator"]), ctx.load_critic(tiny_models["critic"]),
+                          eps)
+    dds = {r["instr_id"]: [t[0] for t in r["trajectory"]] for r in run["results"]}
+    assert dds == {r["instr_id"]: r["chosen_path"] for r in offline}
+    log = (run["logs"] / "navigator.log").read_text()
+    assert log.count("beam: episode") == n and "without the critic" not in log
+
+
+def test_beam_mode_without_a_critic_ranks_by_the_navigator(tiny_world: Path, tiny_models: dict, tmp_path: Path,
+                                                           domain_id: int) -> None:
+    stack = Stack(domain_id, tmp_path / "logs")
+    try:
+        nav = stack.start("navigator", {"checkpoint": str(tiny_models["navigator"]), "decision_mode": "beam",
+                                        "map_data_dir": str(tiny_world), "map_split": "val_unseen"})
+        sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "num_episodes": 2,
+                                  "critic_timeout_s": 0.3, "exit_when_done": True,
+                                  "results_file": str(tmp_path / "r.json")})
+        assert stack.wait("sim", 120) == 0, sim.output()
+        assert nav.alive()
+    finally:
+        stack.stop_all()
+    eps = json.loads((tmp_path / "r.json").read_text())["episodes"]
+    assert [e["status"] in ("stopped", "step_limit") for e in eps] == [True, True]
+    log = nav.output()
+    assert log.count("no score_trajectory service") == 2 and log.count("(without the critic)") == 2

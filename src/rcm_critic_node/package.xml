@@ -9,6 +9,7 @@
 
   <exec_depend>rcm_interfaces_py</exec_depend>
   <exec_depend>rcm_navigator_node</exec_depend>
+  <exec_depend>rcm_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>python3-pytorch</exec_depend>
 

@@ -19,6 +19,7 @@ MAX_FEATURE_DIM = 16384
 MAX_STEPS = 64
 MAX_ID_CHARS = 128
 MAX_INSTRUCTION_CHARS = 4096
+MAX_SCORE_BATCH = 64  # trajectories per scoring-service request
 RESULT_METRICS = ("nav_error", "oracle_error", "success", "oracle_success", "path_length", "spl", "ndtw", "sdtw",
                   "cls", "steps", "critic_score")
 

@@ -3,9 +3,21 @@ rcm_navigator:
   ros__parameters:
     # navigator checkpoint; empty = the shipped default trained on the default world
     checkpoint: ''
-    # greedy (argmax) or sample
+    # greedy (argmax), sample, or beam (critic-reranked beam search over a map)
     decision_mode: greedy
     # seed for sampling
     seed: 0
     # torch device
     device: cpu
+    # beam mode: R2R data directory of the pre-explored map (connectivity/, splits, features)
+    map_data_dir: ''
+    # beam mode: the split whose houses the map loads
+    map_split: val_unseen
+    # beam mode: feature file; empty = the one found in map_data_dir
+    map_feature_file: ''
+    # beam mode: hypotheses kept per step and finished ones re-ranked
+    beam_size: 5
+    # beam mode: lambda of lambda log p_critic + (1 - lambda) log pi
+    speaker_weight: 0.95
+    # beam mode: seconds to wait for the critic's scores before ranking without them
+    critic_timeout_s: 5.0

@@ -1,38 +1,63 @@
 """`rcm_navigator_node`: the reasoning navigator as a ROS 2 node (wraps `decider.Decider`).
 
 Subscribes to `instruction` (std_msgs/String) and `observation`; publishes one `cmd_move` per
-observation. Bad input (an unusable instruction, features of the wrong size, an observation out of
-sequence) is logged and reported on `status`; the node keeps serving.
+observation. In `beam` mode it searches a pre-explored map at an episode's first observation and has
+the critic node re-rank the finished hypotheses through the `score_trajectory` service (without an
+answer within `critic_timeout_s` it ranks by its own log probability and says so). Bad input (an
+unusable instruction, features of the wrong size, an observation out of sequence) is logged and
+reported on `status`; the node keeps serving.
 """
 
 from __future__ import annotations
 
 import sys
+import time
+from pathlib import Path
 
+import numpy as np
 from rclpy.node import Node
-from rcm_interfaces_py.codecs import MessageError, decode_observation, encode_move
-from rcm_interfaces_py.messages import InstructionError
+from rcm_interfaces_py.codecs import MessageError, decode_observation, encode_move, encode_trajectory
+from rcm_interfaces_py.messages import CompletedTrajectory, InstructionError
 from rcm_interfaces_py.runner import declare_parameters, run_node
+from rcm_sim_node.errors import DataError
 from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
+from rcm_msgs.srv import ScoreTrajectory
 
+from .beam import BeamConfig
 from .checkpoint import CheckpointError
-from .decider import Decider
+from .decider import BeamPlanner, Decider
 
 PARAMETERS = {
     "checkpoint": ("", "navigator checkpoint; empty = the shipped default trained on the default world"),
-    "decision_mode": ("greedy", "greedy (argmax) or sample"),
+    "decision_mode": ("greedy", "greedy (argmax), sample, or beam (critic-reranked beam search over a map)"),
     "seed": (0, "seed for sampling"),
     "device": ("cpu", "torch device"),
+    "map_data_dir": ("", "beam mode: R2R data directory of the pre-explored map (connectivity/, splits, features)"),
+    "map_split": ("val_unseen", "beam mode: the split whose houses the map loads"),
+    "map_feature_file": ("", "beam mode: feature file; empty = the one found in map_data_dir"),
+    "beam_size": (BeamConfig.beam_size, "beam mode: hypotheses kept per step and finished ones re-ranked"),
+    "speaker_weight": (BeamConfig.speaker_weight, "beam mode: lambda of lambda log p_critic + (1 - lambda) log pi"),
+    "critic_timeout_s": (5.0, "beam mode: seconds to wait for the critic's scores before ranking without them"),
 }
 
 
 class NavigatorNode(Node):
     def __init__(self) -> None:
         super().__init__("rcm_navigator")
-        p = declare_parameters(self, PARAMETERS)
-        self.decider = Decider(p["checkpoint"] or None, p["decision_mode"], int(p["seed"]), p["device"])
+        p = self.p = declare_parameters(self, PARAMETERS)
+        planner = None
+        if p["decision_mode"] == "beam":
+            if not p["map_data_dir"]:
+                raise ValueError("decision_mode 'beam' needs map_data_dir (the map to search)")
+            planner = BeamPlanner(Path(p["map_data_dir"]), p["map_split"], Path(p["map_feature_file"]) if
+                                  p["map_feature_file"] else None,
+                                  BeamConfig(int(p["beam_size"]), float(p["speaker_weight"])))
+        self.decider = Decider(p["checkpoint"] or None, p["decision_mode"], int(p["seed"]), p["device"], planner)
+        self.scorer = self.create_client(ScoreTrajectory, T.SCORE_SERVICE)
+        self.scoring = None  # (future, deadline) of the critic request in flight
+        self.create_timer(0.1, self.check_scoring)
         self.pub_move = self.create_publisher(T.msg_class(T.MOVE), T.MOVE, T.qos(T.MOVE))
         self.pub_status = self.create_publisher(String, T.STATUS, T.qos(T.STATUS))
         self.create_subscription(String, T.INSTRUCTION, self.on_instruction, T.qos(T.INSTRUCTION))
@@ -63,12 +88,65 @@ class NavigatorNode(Node):
         except (MessageError, ValueError) as e:
             self.status(f"ignored observation: {e}")
             return
+        self.publish(move)
+        if move is None and self.decider.pending is not None and self.scoring is None:
+            self.request_scores()
+
+    def publish(self, move) -> None:
+        if self.decider.notice:
+            self.status(self.decider.notice)
+            self.decider.notice = None
         if move is not None:
             self.pub_move.publish(encode_move(move))
 
+    # ------------------------------------------------------------- beam mode: the critic re-ranks
+    def request_scores(self) -> None:
+        obs, result = self.decider.pending
+        if not self.scorer.service_is_ready():
+            self.status(f"beam: no {T.SCORE_SERVICE} service (is the critic running?); ranking by the "
+                        "navigator's log probability alone")
+            self.finish_plan(None)
+            return
+        request = ScoreTrajectory.Request()
+        request.trajectories = [
+            encode_trajectory(CompletedTrajectory(obs.episode, obs.instr_id, text, [obs.viewpoint], panos, acts))
+            for panos, acts, text in self.decider.scoring_request()]
+        future = self.scorer.call_async(request)
+        self.scoring = (future, time.monotonic() + float(self.p["critic_timeout_s"]))
+        future.add_done_callback(self.on_scores)
+
+    def on_scores(self, future) -> None:
+        if self.scoring is None or self.scoring[0] is not future:
+            return  # answered after its deadline
+        response = future.result()
+        if response is None or not response.ok:
+            self.status(f"beam: the critic rejected the request: {getattr(response, 'reason', 'no response')}; "
+                        "ranking by the navigator's log probability alone")
+            self.finish_plan(None)
+            return
+        self.finish_plan(np.asarray(response.log_probs, np.float64))
+
+    def check_scoring(self) -> None:
+        if self.scoring is not None and time.monotonic() > self.scoring[1]:
+            self.status(f"beam: no critic scores within {self.p['critic_timeout_s']} s; ranking by the "
+                        "navigator's log probability alone")
+            self.finish_plan(None)
+
+    def finish_plan(self, speaker_log_probs) -> None:
+        self.scoring = None
+        pending = self.decider.pending
+        move = self.decider.complete_plan(speaker_log_probs)
+        if pending is not None and self.decider.episode is not None and self.decider.episode.plan is not None:
+            result = pending[1]
+            self.get_logger().info(f"beam: episode {pending[0].episode}: {len(result.finished)} hypotheses, "
+                                   f"{len(result.expanded)} viewpoints expanded on the map, chosen path of "
+                                   f"{len(self.decider.episode.plan) - 1} moves"
+                                   + ("" if speaker_log_probs is not None else " (without the critic)"))
+        self.publish(move)
+
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node("rcm_navigator_node", NavigatorNode, (CheckpointError, ValueError), argv)
+    return run_node("rcm_navigator_node", NavigatorNode, (CheckpointError, DataError, ValueError), argv)
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ def summarize_run(episodes: list[dict]) -> dict:
 
 def run_stack(data: Path, split: str, episodes: int, out: Path, navigator: str = "", critic: str = "",
               domain_id: int | None = None, record: bool = True, timeout: float = 600.0,
-              extra_sim: dict | None = None) -> dict:
+              extra_sim: dict | None = None, extra_navigator: dict | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     stack = Stack(domain_id or free_domain_id(), out / "logs")
     results_file = out / "results.json"
@@ -47,7 +47,7 @@ def run_stack(data: Path, split: str, episodes: int, out: Path, navigator: str =
         if record:
             stack.start("recorder", args=["-o", str(bag)])
         stack.start("critic", {"checkpoint": critic})
-        stack.start("navigator", {"checkpoint": navigator})
+        stack.start("navigator", {"checkpoint": navigator, **(extra_navigator or {})})
         stack.start("sim", {"data_dir": str(data), "split": split, "num_episodes": episodes, "exit_when_done": True,
                             "results_file": str(results_file), "observers": int(record), "wait_for_critic": True,
                             **(extra_sim or {})})
@@ -81,17 +81,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--critic", default="", help="critic checkpoint (default: the shipped one)")
     ap.add_argument("--out", type=Path, default=Path("demo_out"))
     ap.add_argument("--domain-id", type=int)
+    ap.add_argument("--decision-mode", choices=("greedy", "sample", "beam"), default="greedy",
+                    help="the navigator's mode; beam searches the world's map and has the critic re-rank")
     args = ap.parse_args(argv)
     if not (args.data / "connectivity" / "scans.txt").exists():
         print(f"rcm_demo: no world at {args.data}; run `make world` (rcm_world --out {args.data})", file=sys.stderr)
         return 1
     try:
-        run = run_stack(args.data, args.split, args.episodes, args.out, args.navigator, args.critic, args.domain_id)
+        nav = {"decision_mode": args.decision_mode}
+        if args.decision_mode == "beam":
+            nav.update(map_data_dir=str(args.data.resolve()), map_split=args.split)
+        run = run_stack(args.data, args.split, args.episodes, args.out, args.navigator, args.critic, args.domain_id,
+                        extra_navigator=nav)
     except RuntimeError as e:
         print(f"rcm_demo: {e}", file=sys.stderr)
         return 1
     s = run["summary"]
-    table = format_table({"RCM navigator over DDS": s}, title=f"{args.split}, first {s['episodes']} episodes")
+    table = format_table({f"RCM navigator over DDS ({args.decision_mode})": s},
+                         title=f"{args.split}, first {s['episodes']} episodes")
     print(table)
     print(f"mean critic score: {s['critic_score']:.3f}; wall time {run['wall_seconds']:.1f} s; "
           f"domain id {run['domain_id']}")

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from rcm_navigator_node.beam import BeamConfig
 
 
 @dataclass
@@ -95,8 +96,9 @@ class SILConfig:
 
 @dataclass
 class InferenceConfig:
-    beam_size: int = 5
-    speaker_weight: float = 0.95  # Speaker-Follower re-ranking: lambda log p_S + (1 - lambda) log p_F
+    # the navigator node's beam mode uses the same defaults (one place: rcm_navigator_node.beam)
+    beam_size: int = BeamConfig.beam_size
+    speaker_weight: float = BeamConfig.speaker_weight  # re-ranking: lambda log p_S + (1 - lambda) log p_F
 
 
 @dataclass
