@@ -3,6 +3,7 @@ to goals; the trainer's stages and data-parallel training on the tiny world."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import subprocess
@@ -309,3 +310,34 @@ def test_small_config_helper_keeps_paper_defaults_elsewhere() -> None:
     assert (cfg.model.hidden, cfg.model.embedding_dim, cfg.model.dropout) == (512, 300, 0.5)
     assert (cfg.rl.gamma, cfg.rl.delta, cfg.sil.samples, cfg.common.weight_decay) == (0.95, 2.0, 10, 5e-4)
     assert replace(cfg.rl, lr=1e-5).lr == 1e-5
+
+
+def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path: Path) -> None:
+    """`rcm_train pipeline` on the tiny world with a few iterations per stage: both tables with every row,
+    the findings, the plots; run again, each seed is taken from its summary and the tables are identical."""
+    from conftest import SMALL_MODEL
+    from rcm_trainer.cli import main
+    from rcm_trainer.pipeline import ABLATION_ROWS, COMPARISON_ROWS
+
+    sets = [f"--set={s}" for s in (*SMALL_MODEL, "common.batch_size=16", "common.progress=false",
+                                   "common.eval_every=2", "critic.iterations=2", "supervised.iterations=2",
+                                   "rl.iterations=2", "sil.iterations=2", "sil.explore_limit=8",
+                                   "augment.paths_per_house=2")]
+    argv = ["pipeline", "--data", str(tiny_world), "--out", str(tmp_path / "runs"), "--seeds", "0", "1",
+            "--results", str(tmp_path / "results"), *sets]
+    assert main(argv) == 0
+    tables = json.loads((tmp_path / "results" / "tables.json").read_text())
+    assert tables["seeds"] == [0, 1]
+    for row in ABLATION_ROWS:
+        for split in ("val_seen", "val_unseen"):
+            mean, std, n = tables["aggregate"][row][split]["success"]
+            assert 0.0 <= mean <= 1.0 and std >= 0.0 and n == 2, (row, split)
+    for row in COMPARISON_ROWS:
+        assert "test" in tables["aggregate"][row], row
+    assert len(tables["findings"]) == 6 and all(isinstance(f["holds"], bool) for f in tables["findings"])
+    for png in ("training_curves.png", "intrinsic_reward_histogram.png", "episodes_val_unseen.png"):
+        assert (tmp_path / "results" / png).stat().st_size > 10_000, png
+    first = (tmp_path / "results" / "tables.md").read_text()
+    assert "| RCM | " in first and "| + beam search | " in first
+    main(argv)  # resumes: every seed from its summary.json
+    assert (tmp_path / "results" / "tables.md").read_text() == first

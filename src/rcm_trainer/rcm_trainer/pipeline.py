@@ -4,7 +4,8 @@ Per seed: critic pre-training -> speaker augmentation -> supervised warm starts 
 with augmentation; seq2seq with and without) -> RL (RCM; - intrinsic; - cross-modal reasoning)
 -> SIL (train; unseen on val_unseen; unseen on test). Every model is evaluated greedily on val_seen,
 val_unseen and test; the Speaker-Follower model also with critic-reranked beam search. A finished
-stage is loaded from its checkpoint when the pipeline is run again (resumable).
+stage is loaded from its checkpoint when the pipeline is run again (resumable), and a finished seed
+from its `summary.json` (delete that file to evaluate the seed's models again).
 """
 
 from __future__ import annotations
@@ -36,6 +37,10 @@ COMPARISON_ROWS = ("Random", "seq2seq", "Speaker-Follower", "+ beam search", "RC
 
 
 def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=print) -> dict:
+    summary = base_out / f"seed{seed}" / "summary.json"
+    if summary.exists():
+        log(f"[seed {seed}] finished earlier: {summary}")
+        return json.loads(summary.read_text())
     cfg = copy.deepcopy(cfg)
     cfg.common.seed = seed
     cfg.common.out = str(base_out / f"seed{seed}")

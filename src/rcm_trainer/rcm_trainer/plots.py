@@ -47,8 +47,9 @@ def reward_histogram(scores: dict[str, tuple[np.ndarray, np.ndarray]], out: Path
     fig, axes = plt.subplots(1, len(scores), figsize=(5 * len(scores), 3.6), squeeze=False)
     bins = np.linspace(0, max(0.05, max(float(r.max()) for r, _ in scores.values())), 30)
     for ax, (split, (r, ok)) in zip(axes[0], scores.items()):
-        ax.hist(r[ok], bins=bins, alpha=0.6, label=f"success (n={ok.sum()})", density=True)
-        ax.hist(r[~ok], bins=bins, alpha=0.6, label=f"failure (n={(~ok).sum()})", density=True)
+        for sel, name, color in ((ok, "success", "tab:blue"), (~ok, "failure", "tab:orange")):
+            if sel.any():  # a density of an empty group is 0/0
+                ax.hist(r[sel], bins=bins, alpha=0.6, label=f"{name} (n={sel.sum()})", density=True, color=color)
         ax.set_title(f"{split}: intrinsic reward of RCM's episodes")
         ax.set_xlabel("R_intr (length-normalised p(X | tau))")
         ax.legend(fontsize=8)
