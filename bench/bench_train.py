@@ -85,6 +85,8 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=Path("data/default"))
     ap.add_argument("--out", type=Path, default=Path("bench/out/train.json"))
     ap.add_argument("--iterations", type=int, default=5)
+    ap.add_argument("--pipeline-time", type=Path, default=Path("results/pipeline_time.json"),
+                    help="the pipeline_time.json of a timed `rcm_train pipeline` run")
     args = ap.parse_args()
     torch.set_num_threads(2)
     peak = matmul_gflops()
@@ -104,7 +106,7 @@ def main() -> None:
             print(f"D={report[key]['feature_dim']} {stage}: {r['episodes_per_s']:.1f} episodes/s, "
                   f"{r['achieved_gflops']:.1f} GFLOP/s = {100 * r['fraction_of_matmul_peak']:.1f}% of the "
                   f"{peak:.1f} GFLOP/s dense matmul")
-    timing = Path("results/pipeline_time.json")
+    timing = args.pipeline_time
     if timing.exists():
         report["pipeline"] = json.loads(timing.read_text())
         print(f"pipeline: {report['pipeline']['wall_seconds']:.0f} s for seeds {report['pipeline']['seeds']}")

@@ -179,7 +179,11 @@ def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") 
     commands = [f"make world  # rcm_world --preset default --out {cfg.common.data}", argv_text or "rcm_train pipeline"]
     report = write_tables(done, results_dir, commands)
     make_plots(cfg, seeds[0], base, results_dir)
-    (results_dir / "pipeline_time.json").write_text(json.dumps({"seeds": seeds, "wall_seconds": total}))
+    # wall_seconds is this invocation's; a seed taken from its summary.json took no time here, so each
+    # seed's own stage seconds (when its stages ran, perhaps in an earlier invocation) come too
+    (results_dir / "pipeline_time.json").write_text(json.dumps({
+        "seeds": seeds, "wall_seconds": total,
+        "stage_seconds_per_seed": {str(s["seed"]): sum(s["timings"].values()) for s in done}}))
     print((results_dir / "tables.md").read_text())
     print(f"pipeline wall time: {total:.0f} s for {len(seeds)} seeds")
     return 0 if report else 1
