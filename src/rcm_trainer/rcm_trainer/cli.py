@@ -169,13 +169,15 @@ def export(path: Path, kind: str, out: Path) -> int:
 
 
 def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") -> int:
-    from .pipeline import run_seed
+    from .pipeline import run_seed, selected_iterations
     from .report import write_tables
 
     t0 = time.perf_counter()
     base = Path(cfg.common.out)
     done = [run_seed(cfg, s, base) for s in seeds]
     total = time.perf_counter() - t0
+    for s in done:
+        s["selected"] = selected_iterations(base / f"seed{s['seed']}")
     commands = [f"make world  # rcm_world --preset default --out {cfg.common.data}", argv_text or "rcm_train pipeline"]
     report = write_tables(done, results_dir, commands)
     make_plots(cfg, seeds[0], base, results_dir)

@@ -134,6 +134,30 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
     return out
 
 
+# the fine-tuning stages that select on validation SPL (SIL (unseen) runs its fixed iterations: the
+# split it explores is the one it is tested on, so it never sees a validation label)
+FINE_TUNED = ("rl_rcm", "rl_no_intrinsic", "rl_seq2seq", "sil_train")
+
+
+def selected_iterations(run: Path, stages: tuple[str, ...] = FINE_TUNED) -> dict[str, dict]:
+    """Per fine-tuning stage, from its log: the evaluated iteration early stopping kept (the first best
+    validation SPL) and that SPL, next to the SPL of the model the stage started from (iteration 0)."""
+    out = {}
+    for stage in stages:
+        log = run / f"{stage}.log.jsonl"
+        if not log.exists():
+            continue
+        evals = {}
+        for line in log.read_text().splitlines():
+            rec = json.loads(line)
+            if "val_spl" in rec:
+                evals[int(rec["iteration"])] = float(rec["val_spl"])
+        if evals:
+            best = max(sorted(evals), key=lambda i: (evals[i], -i))
+            out[stage] = {"iteration": best, "val_spl": evals[best], "start_val_spl": evals.get(0)}
+    return out
+
+
 def _jsonable(x):
     if isinstance(x, dict):
         return {k: _jsonable(v) for k, v in x.items()}

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .pipeline import ABLATION_ROWS, COMPARISON_ROWS
+from .pipeline import ABLATION_ROWS, COMPARISON_ROWS, FINE_TUNED
 
 METRICS = (("path_length", "PL", 1), ("nav_error", "NE", 1), ("oracle_success", "OSR", 100),
            ("success", "SR", 100), ("spl", "SPL", 100), ("ndtw", "nDTW", 100))
@@ -87,11 +87,31 @@ def write_tables(seeds: list[dict], out: Path, commands: list[str]) -> dict:
             "viewpoint the search expands, as the paper does.", "", "## Findings of the paper, checked here", ""]
     for f in found:
         text.append(f"- {f['finding']}: **{'holds' if f['holds'] else 'does not hold'}** ({f['measured']})")
-    timings = {k: float(np.mean([s["timings"][k] for s in seeds if k in s["timings"]])) for k in seeds[0]["timings"]}
-    text += ["", "## Wall time per seed (s, mean)", "", "| stage | seconds |", "|---|---|"]
-    text += [f"| {k} | {v:.0f} |" for k, v in timings.items() if not k.startswith("eval ")]
-    evals = sum(v for k, v in timings.items() if k.startswith("eval "))
-    text += [f"| evaluations | {evals:.0f} |", f"| total | {sum(timings.values()):.0f} |"]
+    text += ["", "## Model selection of the fine-tuning stages (validation SPL, %)", "",
+             "Early stopping keeps the evaluated iteration with the best validation SPL; iteration 0 is the "
+             "model the stage started from, so 'it 0' means the stage did not improve on it.", "",
+             "| stage | " + " | ".join(f"seed {s['seed']}" for s in seeds) + " |", "|---|" + "---|" * len(seeds)]
+    for stage in FINE_TUNED:
+        cells = []
+        for s in seeds:
+            sel = s.get("selected", {}).get(stage)
+            start = sel and sel["start_val_spl"]
+            cells.append("-" if not sel else f"it {sel['iteration']}: {100 * sel['val_spl']:.1f}"
+                         + ("" if start is None else f" (from {100 * start:.1f})"))
+        text.append(f"| {stage} | " + " | ".join(cells) + " |")
+    text += ["", "## Wall time of each stage (s)", "",
+             "'-': the stage ran in an earlier, interrupted invocation and was loaded from its checkpoint.", "",
+             "| stage | " + " | ".join(f"seed {s['seed']}" for s in seeds) + " |", "|---|" + "---|" * len(seeds)]
+    stages = list(dict.fromkeys(k for s in seeds for k in s["timings"] if not k.startswith("eval ")))
+
+    def cell(v: float | None) -> str:
+        return "-" if v is None else f"{v:.0f}"
+
+    for k in stages:
+        text.append(f"| {k} | " + " | ".join(cell(s["timings"].get(k)) for s in seeds) + " |")
+    evals = [sum(v for k, v in s["timings"].items() if k.startswith("eval ")) for s in seeds]
+    text.append("| evaluations | " + " | ".join(cell(v) for v in evals) + " |")
+    text.append("| total timed | " + " | ".join(cell(sum(s["timings"].values())) for s in seeds) + " |")
     (out / "tables.md").write_text("\n".join(text) + "\n")
     (out / "tables.json").write_text(json.dumps({"seeds": [s["seed"] for s in seeds], "aggregate": agg,
                                                  "findings": found, "per_seed": seeds,
