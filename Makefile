@@ -55,7 +55,7 @@ test: install
 bench: world
 	$(BIN)/python bench/bench_env.py --data $(DATA)/default --out bench/out/env.json
 	$(BIN)/python bench/bench_train.py --data $(DATA)/default --out bench/out/train.json
-	$(BIN)/python bench/bench_stack.py --out bench/out/stack.json
+	$(BIN)/python bench/bench_stack.py --data $(DATA)/default --out bench/out/stack.json
 
 # The paper's tables on the default world (3 seeds; about an hour on 2 cores).
 results: world

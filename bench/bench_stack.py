@@ -1,9 +1,11 @@
 """Benchmark of the ROS 2 stack: per-step decision latency through the graph (observation published ->
 move received, p50 / p99) at D = the default and D = 2048, episodes per second through the whole stack,
-node start-up to ready, and the same step's in-process model time for comparison. Prints and writes JSON.
+node start-up to ready, and the same step's in-process model time for comparison; and, with the shipped
+checkpoints on the default world, greedy against beam mode (an episode's first decision holds the search
+and the critic service call). Prints and writes JSON.
 
-    python bench/bench_stack.py --out bench/out/stack.json
-Models are the paper-sized navigator and critic (untrained: timing does not depend on the weights).
+    python bench/bench_stack.py --out bench/out/stack.json [--data data/default]
+Latency models are the paper-sized navigator and critic, untrained (timing does not depend on the weights).
 """
 
 from __future__ import annotations
@@ -33,6 +35,33 @@ def _ready_seconds(log: Path) -> float | None:
     text = log.read_text()
     stamps = re.findall(r"\[(\d+\.\d+)\] \[\w+\]: ready", text)
     return float(stamps[0]) if stamps else None
+
+
+def _first_and_rest(latencies: list[float], episodes: list[dict]) -> tuple[list[float], list[float]]:
+    """Split the per-decision latencies (in order) into each episode's first decision and the others."""
+    first, rest, i = [], [], 0
+    for e in episodes:
+        n = int(e["steps"]) + (e["status"] == "stopped")  # decisions answered: moves plus a final STOP
+        first += latencies[i:i + 1]
+        rest += latencies[i + 1:i + n]
+        i += n
+    return first, rest
+
+
+def bench_beam(data: Path, episodes: int, work: Path) -> dict:
+    """The shipped checkpoints on the default world, greedy and beam mode over the same episodes."""
+    out = {}
+    for mode in ("greedy", "beam"):
+        nav = {"decision_mode": mode}
+        if mode == "beam":
+            nav.update(map_data_dir=str(data.resolve()), map_split="val_unseen")
+        run = run_stack(data, "val_unseen", episodes, work / f"beam_{mode}", record=False, extra_navigator=nav)
+        first, rest = _first_and_rest(run["decision_latency_s"], run["episodes"])
+        out[mode] = {"first_decision_ms_p50": statistics.median(first) * 1e3,
+                     "later_decisions_ms_p50": statistics.median(rest) * 1e3 if rest else None,
+                     "episodes_per_s": len(run["episodes"]) / run["wall_seconds"],
+                     "success_rate": run["summary"]["success"], "path_length_m": run["summary"]["path_length"]}
+    return out
 
 
 def bench_dim(dim: int, episodes: int, work: Path) -> dict:
@@ -79,6 +108,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("bench/out/stack.json"))
     ap.add_argument("--episodes", type=int, default=12)
+    ap.add_argument("--data", type=Path, default=Path("data/default"),
+                    help="the default world, for greedy vs beam mode with the shipped checkpoints")
     args = ap.parse_args()
     report = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -88,6 +119,14 @@ def main() -> None:
             print(f"D={dim}: decision latency p50 {r['decision_latency_ms_p50']:.1f} ms, p99 "
                   f"{r['decision_latency_ms_p99']:.1f} ms (in-process model {r['in_process_model_ms_p50']:.1f} ms); "
                   f"{r['episodes_per_s']:.2f} episodes/s; ready after {r['startup_to_ready_s']}")
+        if (args.data / "connectivity" / "scans.txt").exists():
+            report["beam_mode"] = bench_beam(args.data, args.episodes, Path(tmp))
+            for mode, r in report["beam_mode"].items():
+                later = r["later_decisions_ms_p50"]
+                print(f"shipped models, {mode}: first decision p50 {r['first_decision_ms_p50']:.1f} ms, later "
+                      f"decisions p50 {'-' if later is None else f'{later:.1f}'} ms; "
+                      f"{r['episodes_per_s']:.2f} episodes/s; SR {100 * r['success_rate']:.0f} %, "
+                      f"PL {r['path_length_m']:.1f} m")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
     print(f"wrote {args.out}")

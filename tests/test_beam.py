@@ -74,6 +74,9 @@ def test_beam_mode_follows_its_plan_and_falls_back_to_greedy_when_the_map_is_wro
     instruction, obs = sim.start_next()
     decider.set_instruction(instruction)
     assert decider.decide(obs) is None
+    with pytest.raises(ValueError, match="critic scores for"):
+        decider.complete_plan(np.zeros(len(decider.scoring_request()) + 1))  # scores for other hypotheses
+    assert decider.pending is not None  # still waiting
     decider.complete_plan(None)  # no critic: the follower's own ranking
     target = obs.candidates[-1].viewpoint
     ep = decider.episode

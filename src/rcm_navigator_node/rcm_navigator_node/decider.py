@@ -60,6 +60,8 @@ class BeamPlanner:
         return beam_search(model, self.env, episode, words[0], words[1], self.cfg.beam_size, device)
 
     def choose(self, result: BeamSearchResult, speaker_log_probs=None) -> list[str]:
+        if speaker_log_probs is not None and len(speaker_log_probs) != len(result.finished):
+            raise ValueError(f"{len(speaker_log_probs)} critic scores for {len(result.finished)} hypotheses")
         best = result.finished[rerank(result.follower_log_probs(), speaker_log_probs, self.cfg.speaker_weight)]
         g = self.dataset.graph(result.episode.scan)
         return [g.ids[n] for n in best.nodes]
@@ -164,11 +166,14 @@ class Decider:
         """Choose the path (by the critic's log p(X | tau) when given) and answer the waiting observation."""
         if self.pending is None:
             return None
-        (obs, result), self.pending = self.pending, None
+        obs, result = self.pending
         ep = self.episode
         if ep is None or ep.serial != obs.episode:
+            self.pending = None
             return None  # a new instruction or episode arrived meanwhile
-        ep.plan = self.planner.choose(result, speaker_log_probs)
+        plan = self.planner.choose(result, speaker_log_probs)  # a ValueError leaves the search pending
+        self.pending = None
+        ep.plan = plan
         return self.decide(obs)
 
     def _planned_action(self, ep: _Episode, obs: Observation, greedy: int) -> int:

@@ -89,8 +89,7 @@ class NavigatorNode(Node):
             self.status(f"ignored observation: {e}")
             return
         self.publish(move)
-        if move is None and self.decider.pending is not None and self.scoring is None:
-            self.request_scores()
+        self.request_scores()
 
     def publish(self, move) -> None:
         if self.decider.notice:
@@ -101,7 +100,11 @@ class NavigatorNode(Node):
 
     # ------------------------------------------------------------- beam mode: the critic re-ranks
     def request_scores(self) -> None:
-        obs, result = self.decider.pending
+        """Ask the critic to score the pending hypotheses, unless that request is already in flight."""
+        pending = self.decider.pending
+        if pending is None or (self.scoring is not None and self.scoring[2] is pending):
+            return
+        obs, result = pending
         if not self.scorer.service_is_ready():
             self.status(f"beam: no {T.SCORE_SERVICE} service (is the critic running?); ranking by the "
                         "navigator's log probability alone")
@@ -112,12 +115,20 @@ class NavigatorNode(Node):
             encode_trajectory(CompletedTrajectory(obs.episode, obs.instr_id, text, [obs.viewpoint], panos, acts))
             for panos, acts, text in self.decider.scoring_request()]
         future = self.scorer.call_async(request)
-        self.scoring = (future, time.monotonic() + float(self.p["critic_timeout_s"]))
+        self.scoring = (future, time.monotonic() + float(self.p["critic_timeout_s"]), pending)
         future.add_done_callback(self.on_scores)
 
+    def superseded(self) -> bool:
+        """A new instruction or episode replaced the search the request in flight was for."""
+        if self.scoring is not None and self.decider.pending is not self.scoring[2]:
+            self.scoring = None
+            self.request_scores()
+            return True
+        return False
+
     def on_scores(self, future) -> None:
-        if self.scoring is None or self.scoring[0] is not future:
-            return  # answered after its deadline
+        if self.scoring is None or self.scoring[0] is not future or self.superseded():
+            return  # answered after its deadline, or for a search that is gone
         response = future.result()
         if response is None or not response.ok:
             self.status(f"beam: the critic rejected the request: {getattr(response, 'reason', 'no response')}; "
@@ -127,6 +138,8 @@ class NavigatorNode(Node):
         self.finish_plan(np.asarray(response.log_probs, np.float64))
 
     def check_scoring(self) -> None:
+        if self.superseded():
+            return
         if self.scoring is not None and time.monotonic() > self.scoring[1]:
             self.status(f"beam: no critic scores within {self.p['critic_timeout_s']} s; ranking by the "
                         "navigator's log probability alone")
@@ -135,7 +148,12 @@ class NavigatorNode(Node):
     def finish_plan(self, speaker_log_probs) -> None:
         self.scoring = None
         pending = self.decider.pending
-        move = self.decider.complete_plan(speaker_log_probs)
+        try:
+            move = self.decider.complete_plan(speaker_log_probs)
+        except ValueError as e:  # scores that do not fit the hypotheses
+            self.status(f"beam: {e}; ranking by the navigator's log probability alone")
+            speaker_log_probs = None
+            move = self.decider.complete_plan(None)
         if pending is not None and self.decider.episode is not None and self.decider.episode.plan is not None:
             result = pending[1]
             self.get_logger().info(f"beam: episode {pending[0].episode}: {len(result.finished)} hypotheses, "
