@@ -28,8 +28,10 @@ from rcm_interfaces_py.messages import (
     CompletedTrajectory,
     CriticScore,
     EpisodeResult,
+    InstructionError,
     MoveCommand,
     Observation,
+    normalize_instruction,
 )
 from rcm_interfaces_py.topics import TOPICS, qos
 from std_msgs.msg import Float32MultiArray, Int32MultiArray
@@ -84,7 +86,10 @@ def test_result_round_trip(ep, iid, traj, values, reason) -> None:
 @settings(max_examples=30, deadline=None)
 @given(st.integers(1, 11), st.integers(1, 6), st.text(min_size=1, max_size=200), st.integers(0, 1000))
 def test_trajectory_round_trip(t: int, d: int, instruction: str, seed: int) -> None:
-    instruction = " ".join(instruction.split()) or "go"
+    try:  # what the simulator sends: the instruction as normalised on arrival
+        instruction = normalize_instruction(instruction)
+    except InstructionError:
+        instruction = "go"
     rng = np.random.default_rng(seed)
     traj = CompletedTrajectory(3, "7_1", instruction, [f"v{i}" for i in range(t)],
                                rng.normal(size=(t, 36, d + 128)).astype(np.float32),
@@ -93,6 +98,13 @@ def test_trajectory_round_trip(t: int, d: int, instruction: str, seed: int) -> N
     assert back.instruction == instruction and back.viewpoints == traj.viewpoints
     np.testing.assert_array_equal(back.panoramas, traj.panoramas)
     np.testing.assert_array_equal(back.actions, traj.actions)
+
+
+def test_trajectory_with_a_nul_in_its_instruction_is_refused() -> None:
+    traj = CompletedTrajectory(3, "7_1", "go\x00 left", ["v0"], np.zeros((1, 36, 129), np.float32),
+                               np.zeros((1, 129), np.float32))
+    with pytest.raises(MessageError, match="forbidden character"):
+        encode_trajectory(traj)
 
 
 @given(st.floats(0, 1))

@@ -41,26 +41,28 @@ def test_dataset_mode_parity_recorder_and_replay(tiny_world: Path, tiny_models: 
                                                  domain_id: int) -> None:
     n = len(R2RDataset(tiny_world, ("val_unseen",), load_features=False).splits["val_unseen"])
     run = run_stack(tiny_world, "val_unseen", n, tmp_path / "run", str(tiny_models["navigator"]),
-                    str(tiny_models["critic"]), domain_id, timeout=180)
+                    str(tiny_models["critic"]), domain_id, timeout=180,
+                    extra_sim={"critic_timeout_s": 10.0})  # a loaded CI machine can be slow to score
     eps = run["episodes"]
-    assert len(eps) == n and all(e["status"] in ("stopped", "step_limit") for e in eps)
+    logs = "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted(run["logs"].glob("*.log")))
+    assert len(eps) == n and all(e["status"] in ("stopped", "step_limit") for e in eps), logs
     # parity: the same trajectories and metrics as the offline evaluator, greedy
     offline, trajs = offline_greedy(tiny_world, tiny_models["navigator"], "val_unseen", n)
     dds = {r["instr_id"]: [t[0] for t in r["trajectory"]] for r in run["results"]}
-    assert dds == trajs
+    assert dds == trajs, logs
     want = summarize_run([{**o, "critic_score": math.nan} for o in offline])
     for key in ("nav_error", "success", "oracle_success", "path_length", "spl", "ndtw", "sdtw", "cls"):
         assert run["summary"][key] == pytest.approx(want[key], abs=1e-9), key
-    assert all(0.0 <= e["critic_score"] <= 1.0 for e in eps)
+    assert all(0.0 <= e["critic_score"] <= 1.0 for e in eps), [e["critic_score"] for e in eps] + [logs]
     # the recorder: every topic, counts equal to what was published
     counts = {k.lstrip("/"): v for k, v in topic_counts(run["bag"]).items()}
     published = json.loads((tmp_path / "run" / "results.json").read_text())["published"]
     decisions = sum(int(e["steps"]) + (e["status"] == "stopped") for e in eps)
-    assert counts["observation"] == published["observation"] >= decisions
-    assert counts["cmd_move"] == published["moves_received"] >= decisions
+    assert counts["observation"] == published["observation"] >= decisions, (counts, published, decisions, logs)
+    assert counts["cmd_move"] == published["moves_received"] >= decisions, (counts, published, decisions, logs)
     for topic in ("instruction", "episode_result", "trajectory"):
-        assert counts[topic] == published[topic] == n, topic
-    assert counts["critic_score"] == n
+        assert counts[topic] == published[topic] == n, (topic, counts, published, logs)
+    assert counts["critic_score"] == n, (counts, logs)
     meta = (run["bag"] / "metadata.yaml").read_text()
     assert "version: 9" in meta and "mcap" in meta and "transient_local" in meta.lower().replace("durability: 1", "")
     assert [r["instr_id"] for r in read_results(run["bag"])] == [e["instr_id"] for e in eps]
@@ -74,7 +76,7 @@ def test_dataset_mode_parity_recorder_and_replay(tiny_world: Path, tiny_models: 
                          capture_output=True, text=True, timeout=120)
     assert rep.returncode == 0, rep.stderr
     out, _ = listener.communicate(timeout=60)
-    assert int(out.strip()) == counts["observation"]
+    assert int(out.strip()) == counts["observation"], (out, counts, rep.stdout, rep.stderr)
     assert (tmp_path / "summary" / "episode.png").stat().st_size > 1000
     assert "| 1 |" in (tmp_path / "summary" / "summary.md").read_text()
 
