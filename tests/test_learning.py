@@ -63,6 +63,10 @@ def test_advantage_mixes_intrinsic_reward_and_baseline() -> None:
     base = advantages(ro, r_intr, RLConfig(baseline=True))
     np.testing.assert_allclose(base[0], a[0] - a[0].mean())  # step 0: both active
     np.testing.assert_allclose(base[1:, 0], 0.0)  # a lone active episode has nothing to compare with
+    norm = advantages(ro, r_intr, RLConfig(baseline=True, normalize=True))
+    active = np.stack(ro.active)
+    np.testing.assert_allclose(norm, base / base[active].std())
+    assert norm[active].std() == pytest.approx(1.0) and (norm[~active] == 0).all()
 
 
 def test_reinforce_loss_is_minus_advantage_times_log_prob() -> None:

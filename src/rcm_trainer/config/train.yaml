@@ -42,6 +42,7 @@ rl:
   extrinsic: true
   intrinsic: true
   baseline: true
+  normalize: false
   sl_weight: 0.0
   entropy_weight: 0.0
   patience: 4

@@ -79,6 +79,7 @@ class RLConfig:
     extrinsic: bool = True
     intrinsic: bool = True
     baseline: bool = True  # subtract the batch mean of A_t per step (variance reduction; documented)
+    normalize: bool = False  # divide A_t by its std over the batch's active steps (off = as published)
     sl_weight: float = 0.0  # mix in the supervised loss (0 = pure REINFORCE as published)
     entropy_weight: float = 0.0
     patience: int = 4

@@ -7,7 +7,8 @@ ends it), with D the graph distance to the goal:
     A_t = R_extr(t) + delta * R_intr                       (delta = 2; R_intr from the frozen critic)
     loss = -sum_t A_t log pi(a_t | s_t), averaged over episodes
 Switches: `rl.extrinsic`, `rl.intrinsic` (the ablation rows), `rl.baseline` (subtract the batch mean
-of A_t at each step, a variance-reduction baseline), `rl.sl_weight` (add the supervised loss).
+of A_t at each step, a variance-reduction baseline), `rl.normalize` (divide A_t by its batch std),
+`rl.sl_weight` (add the supervised loss).
 """
 
 from __future__ import annotations
@@ -55,6 +56,8 @@ def advantages(ro: Rollout, r_intr: np.ndarray | None, cfg) -> np.ndarray:
     if cfg.baseline:
         count = np.maximum(active.sum(1, keepdims=True), 1)
         a = (a - (a * active).sum(1, keepdims=True) / count) * active
+    if cfg.normalize and active.any():
+        a = a / (a[active].std() + 1e-8)  # rewards in metres: keep the step size independent of their scale
     return a
 
 
