@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from rcm_navigator_node.decider import Decider
-from rcm_sim_node.demo import run_stack
+from rcm_sim_node.demo import navigator_params, run_stack
 from rcm_sim_node.simulator import Simulator
 from rcm_sim_node.world.generate import PRESETS, generate
 from rcm_trainer.context import Context
@@ -52,10 +52,8 @@ def bench_beam(data: Path, episodes: int, work: Path) -> dict:
     """The shipped checkpoints on the default world, greedy and beam mode over the same episodes."""
     out = {}
     for mode in ("greedy", "beam"):
-        nav = {"decision_mode": mode}
-        if mode == "beam":
-            nav.update(map_data_dir=str(data.resolve()), map_split="val_unseen")
-        run = run_stack(data, "val_unseen", episodes, work / f"beam_{mode}", record=False, extra_navigator=nav)
+        run = run_stack(data, "val_unseen", episodes, work / f"beam_{mode}", record=False,
+                        extra_navigator=navigator_params(mode, data, "val_unseen"))
         first, rest = _first_and_rest(run["decision_latency_s"], run["episodes"])
         out[mode] = {"first_decision_ms_p50": statistics.median(first) * 1e3,
                      "later_decisions_ms_p50": statistics.median(rest) * 1e3 if rest else None,

@@ -24,7 +24,7 @@ from std_msgs.msg import String
 from rcm_interfaces_py import topics as T
 from rcm_msgs.srv import ScoreTrajectory
 
-from .speaker import CriticConfig, MatchingCritic
+from .speaker import CriticConfig, MatchingCritic, length_normalised
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "assets" / "critic_default.pt"
 PARAMETERS = {
@@ -56,11 +56,11 @@ class TrajectoryScorer:
         acts = torch.zeros(len(items), t_max, f)
         for i, (p, a, _) in enumerate(items):
             panos[i, : len(a)], acts[i, : len(a)] = torch.from_numpy(p), torch.from_numpy(a)
-        logp = self.model.token_log_probs(panos.to(self.device), acts.to(self.device), steps,
-                                          torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
-        log_probs = logp.sum(1).cpu()
-        # the same R_intr = exp(log p / |X|) as MatchingCritic.intrinsic_reward, from the one pass
-        scores = torch.exp(log_probs / torch.from_numpy(lengths).clamp(min=1))
+        lengths_t = torch.from_numpy(lengths)
+        log_probs = self.model.instruction_log_prob(panos.to(self.device), acts.to(self.device), steps,
+                                                    torch.from_numpy(tokens).to(self.device), lengths_t).cpu()
+        # R_intr as MatchingCritic.intrinsic_reward computes it, from the same decoder pass
+        scores = length_normalised(log_probs, lengths_t)
         return scores.tolist(), log_probs.tolist(), [int(n) for n in lengths]
 
 

@@ -108,7 +108,15 @@ class MatchingCritic(nn.Module):
         logp = self.token_log_probs(panoramas, actions, steps, tokens, lengths)
         return -logp.sum() / lengths.sum()
 
+    def instruction_log_prob(self, panoramas, actions, steps, tokens, lengths) -> torch.Tensor:
+        """log p(X | tau) = sum_i log p(w_i | w_<i, tau) per trajectory: [B] (beam re-ranking uses it)."""
+        return self.token_log_probs(panoramas, actions, steps, tokens, lengths).sum(1)
+
     def intrinsic_reward(self, panoramas, actions, steps, tokens, lengths) -> torch.Tensor:
         """R_intr = exp(mean_i log p(w_i | w_<i, tau)) per trajectory, in [0, 1]: [B]."""
-        logp = self.token_log_probs(panoramas, actions, steps, tokens, lengths)
-        return torch.exp(logp.sum(1) / lengths.to(logp.device).clamp(min=1))
+        return length_normalised(self.instruction_log_prob(panoramas, actions, steps, tokens, lengths), lengths)
+
+
+def length_normalised(log_prob: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """p(X | tau) ** (1 / |X|) from log p(X | tau) [B] and the token counts |X| [B]."""
+    return torch.exp(log_prob / lengths.to(log_prob.device).clamp(min=1))

@@ -32,6 +32,14 @@ def summarize_run(episodes: list[dict]) -> dict:
     return out
 
 
+def navigator_params(mode: str, data: Path, split: str) -> dict:
+    """The navigator's parameters for a decision mode; beam mode searches the served world's map."""
+    params = {"decision_mode": mode}
+    if mode == "beam":
+        params.update(map_data_dir=str(Path(data).resolve()), map_split=split)
+    return params
+
+
 def run_stack(data: Path, split: str, episodes: int, out: Path, navigator: str = "", critic: str = "",
               domain_id: int | None = None, record: bool = True, timeout: float = 600.0,
               extra_sim: dict | None = None, extra_navigator: dict | None = None) -> dict:
@@ -88,11 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rcm_demo: no world at {args.data}; run `make world` (rcm_world --out {args.data})", file=sys.stderr)
         return 1
     try:
-        nav = {"decision_mode": args.decision_mode}
-        if args.decision_mode == "beam":
-            nav.update(map_data_dir=str(args.data.resolve()), map_split=args.split)
         run = run_stack(args.data, args.split, args.episodes, args.out, args.navigator, args.critic, args.domain_id,
-                        extra_navigator=nav)
+                        extra_navigator=navigator_params(args.decision_mode, args.data, args.split))
     except RuntimeError as e:
         print(f"rcm_demo: {e}", file=sys.stderr)
         return 1

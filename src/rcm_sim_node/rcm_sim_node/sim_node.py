@@ -221,13 +221,17 @@ class SimNode(Node):
         self.phase = "starting"
         self.deadline = time.monotonic() + float(self.p["wait_for_navigator_s"])
 
+    def peers_ready(self) -> bool:
+        """A navigator (and the `observers`, and a critic when `wait_for_critic`) is in the graph."""
+        extra = int(self.p["observers"])
+        return (self.pub_obs.get_subscription_count() > extra and self.count_publishers(T.MOVE) > 0
+                and self.count_subscribers(T.MOVE) > extra  # the sim's own subscription counts too
+                and (not self.p["wait_for_critic"] or self.pub_traj.get_subscription_count() > extra))
+
     def tick(self) -> None:
         now = time.monotonic()
         if self.phase == "waiting":
-            extra = int(self.p["observers"])
-            ready = (self.pub_obs.get_subscription_count() > extra and self.count_publishers(T.MOVE) > 0
-                     and self.count_subscribers(T.MOVE) > extra  # the sim's own subscription counts too
-                     and (not self.p["wait_for_critic"] or self.pub_traj.get_subscription_count() > extra))
+            ready = self.peers_ready()
             if ready and self.ready_since is None:
                 self.ready_since = now  # the graph is complete here; give the others a moment to match too
             settle = 1.0 if self.sim.served == 0 else 0.0
@@ -236,10 +240,7 @@ class SimNode(Node):
                     self.status("no navigator found; starting anyway", warn=True)
                 self.start_next()
         elif self.phase == "starting":
-            extra = int(self.p["observers"])
-            listening = (self.pub_obs.get_subscription_count() > extra and self.count_publishers(T.MOVE) > 0
-                         and (not self.p["wait_for_critic"] or self.pub_traj.get_subscription_count() > extra))
-            if listening or now > self.deadline:
+            if self.peers_ready() or now > self.deadline:
                 obs, self.pending_obs = self.pending_obs, None
                 self.publish_obs(obs)
         elif self.phase == "acting" and time.perf_counter() - self.obs_resent > float(self.p["republish_s"]) \

@@ -26,7 +26,7 @@ def beam_search_episode(ctx: Context, model: Navigator, critic: MatchingCritic, 
     result = search(model, ctx.env, episode, words, wmask, beam_size, ctx.device)
     tokens, lengths = token_batch(ctx, [episode.instruction] * len(result.finished))
     panos, acts, steps = result.critic_inputs()
-    speaker = critic.token_log_probs(panos, acts, steps, tokens, lengths).sum(1).cpu().numpy()
+    speaker = critic.instruction_log_prob(panos, acts, steps, tokens, lengths).cpu().numpy()
     best = result.finished[rerank(result.follower_log_probs(), speaker, speaker_weight)]
     walk = [g.index[episode.start]]
     for target in result.expanded + [best.node]:
