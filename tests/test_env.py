@@ -98,3 +98,54 @@ def test_tiny_world_oracle_succeeds_everywhere(tiny_world: Path) -> None:
         assert summary["ndtw"] == pytest.approx(1.0)
     scan = ds.splits["train"][0].scan
     assert env.candidates(scan, 0) is env.candidates(scan, 0)  # computed once per (scan, viewpoint)
+
+
+def test_random_walker_takes_five_real_edges(tiny_world: Path) -> None:
+    from rcm_sim_node.baselines import RANDOM_STEPS, run_random_walker
+    ds = R2RDataset(tiny_world, ("val_unseen",))
+    env = PanoramicEnv(ds)
+    eps = ds.splits["val_unseen"]
+    runs = [run_random_walker(env, eps, np.random.default_rng(s)) for s in (0, 0, 1)]
+    assert runs[0] == runs[1] and runs[0] != runs[2]  # random, and repeatable in the seed
+    for ep, res in zip(eps, runs[0]):
+        g = ds.graph(ep.scan)
+        traj = [g.index[v] for v, _, _ in res["trajectory"]]
+        assert len(traj) == RANDOM_STEPS + 1 and traj[0] == g.index[ep.start]
+        assert all(g.is_edge(a, b) for a, b in zip(traj, traj[1:]))
+
+
+def test_forward_candidate_follows_the_r2r_forward_action() -> None:
+    from rcm_sim_node.baselines import forward_candidate
+    heads = np.array([0.0, math.pi / 2, math.pi])
+    assert forward_candidate(heads, 0.1) == 1  # nearest the view centre
+    assert forward_candidate(heads, math.pi - 0.4) == 3
+    # 45 deg: nothing within +-30 deg, so turn right (clockwise) 30 deg: pi/2 is then 15 deg off
+    assert forward_candidate(heads, math.pi / 4) == 2
+    # -45 deg: turning right brings 0 into view first, not pi
+    assert forward_candidate(heads, -math.pi / 4) == 1
+    assert forward_candidate(np.array([]), 0.0) == STOP
+
+
+def test_random_heading_walks_forward_and_baselines_cli(tiny_world: Path, tmp_path: Path) -> None:
+    import json
+
+    from rcm_sim_node.baselines import forward_candidate, main, run_random_heading
+    ds = R2RDataset(tiny_world, ("val_unseen",))
+    env = PanoramicEnv(ds)
+    eps = ds.splits["val_unseen"]
+    results = run_random_heading(env, eps, np.random.default_rng(0))
+    starts = [res["trajectory"][0][1] for res in results]
+    assert len(set(starts)) == len(eps) and starts != [ep.heading for ep in eps]  # its own random headings
+    for ep, res in zip(eps, results):
+        g = ds.graph(ep.scan)
+        traj = res["trajectory"]
+        nodes = [g.index[v] for v, _, _ in traj]
+        assert len(nodes) == 6
+        for (_, before, _), a, b in zip(traj[:-1], nodes[:-1], nodes[1:]):
+            cands = env.candidates(ep.scan, a)
+            assert cands.nodes[forward_candidate(cands.heading, before) - 1] == b  # R2R's forward, every step
+    assert main(["--data", str(tiny_world), "--splits", "val_unseen", "--out", str(tmp_path)]) == 0
+    table = json.loads((tmp_path / "baselines.json").read_text())["val_unseen"]
+    assert set(table) == {"random walker", "random heading (R2R protocol)", "shortest-path oracle"}
+    assert table["shortest-path oracle"]["success"] == 1.0
+    assert table["random walker"]["success"] < 1.0 and table["random walker"]["episodes"] == len(eps)

@@ -54,6 +54,36 @@ def test_default_world_statistics_are_r2r_like(default_world: tuple[Path, dict])
     assert s["vocab_all"] >= 600
 
 
+def test_only_the_instruction_tells_the_plausible_paths_apart(default_world: tuple[Path, dict]) -> None:
+    """Many plausible paths per start; a listener given the instruction finds the right one far above chance,
+    and given another path's instruction it does not."""
+    g = default_world[1]["instruction_grounding"]
+    assert g["instructions"] == sum(default_world[1]["instructions"].values())
+    assert g["alternatives_per_start_median"] >= 10 and g["alternatives_per_start_min"] >= 2
+    assert g["top1_pct"] > 4 * g["chance_top1_pct"]
+    assert g["control_top1_pct"] < 2 * g["chance_top1_pct"]
+    assert g["goal_within_3m_pct"] > g["chance_within_3m_pct"] + 30
+    assert g["control_within_3m_pct"] < g["chance_within_3m_pct"] + 10
+
+
+def test_path_words_are_what_the_walker_perceives() -> None:
+    from rcm_sim_node.world import lexicon as lx
+    from rcm_sim_node.world.grounding import PathDescriber, tokens
+    house = build_house("h", np.random.default_rng(3))
+    nb = house.neighbors()
+    start = next(v.idx for v in house.viewpoints if v.included and v.door < 0 and len(nb[v.idx]) >= 2)
+    first = nb[start][0]
+    dx, dy = (house.viewpoints[first].position - house.viewpoints[start].position)[:2]
+    heading = math.atan2(dx, dy)
+    describer = PathDescriber(house)
+    region = house.rooms[house.viewpoints[start].room].region
+    straight = describer.words([start, first], heading)
+    assert set(tokens(lx.REGIONS[region][0])) - {"room", "area"} <= straight
+    assert "left" not in straight and "right" not in straight
+    assert "left" in describer.words([start, first], heading + math.pi / 2)  # the move is 90 deg to the left
+    assert "right" in describer.words([start, first], heading - math.pi / 2)
+
+
 def test_splits_paths_and_houses(default_world: tuple[Path, dict]) -> None:
     root, _ = default_world
     ds = R2RDataset(root, ("train", "val_seen", "val_unseen", "test"), load_features=False)

@@ -28,6 +28,8 @@ from ..r2r_io import (
     write_split,
     write_tsv_features,
 )
+from .grounding import format_grounding, tokens
+from .grounding import measure as measure_grounding
 from .language import write_instructions
 from .layout import House, LayoutConfig, build_house
 from .render import FeatureEncoder, RenderConfig, render_house
@@ -153,6 +155,7 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
     features = []
     scans, graphs, houses = [], [], []
     path_id = 0
+    episodes: list[tuple[int, list[int], float, list[str]]] = []  # for the grounding figures
     for i in range(n_houses):
         scan = scan_id(seed, i)
         rng = np.random.default_rng([seed, i])
@@ -173,6 +176,7 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
                 heading = float(rng.uniform(0, 2 * np.pi))
                 instr = write_instructions(house, [house_index[v] for v in vids], heading, rng)
                 splits[split].append(PathRecord(path_id, scan, tuple(vids), heading, tuple(instr), round(dist, 4)))
+                episodes.append((i, path, heading, instr))
                 path_id += 1
         scans.append(scan)
         graphs.append(graph)
@@ -192,10 +196,15 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
     stats["seed"] = seed
     stats["feature_dim"] = dim
     stats["generation_seconds"] = round(time.perf_counter() - t0, 2)
+    t1 = time.perf_counter()  # measured after the files are written; its own rng, so the data do not depend on it
+    stats["instruction_grounding"] = measure_grounding(houses, graphs, episodes, preset,
+                                                       np.random.default_rng([seed, 7919]))
+    stats["grounding_seconds"] = round(time.perf_counter() - t1, 2)
     stats["config"] = asdict(preset)
     (out_dir / "stats.json").write_text(json.dumps(stats, indent=1))
     if verbose:
         print(format_stats(stats))
+        print(format_grounding(stats["instruction_grounding"]))
     return stats
 
 
@@ -207,8 +216,8 @@ def world_stats(graphs: list[NavGraph], houses: list[House], splits: dict[str, l
     edges = [g.edge_length(i, j) for g in graphs for i, nb in enumerate(g.neighbors) for j in nb if j > i]
     recs = [r for rs in splits.values() for r in rs]
     words = [len(t.split()) for r in recs for t in r.instructions]
-    tokens = Counter(w for r in splits["train"] for t in r.instructions for w in _tokens(t))
-    all_tokens = Counter(w for r in recs for t in r.instructions for w in _tokens(t))
+    train_tokens = Counter(w for r in splits["train"] for t in r.instructions for w in tokens(t))
+    all_tokens = Counter(w for r in recs for t in r.instructions for w in tokens(t))
     regions = Counter(r.region for h in houses for r in h.rooms)
     return {
         "houses": len(graphs), "houses_per_role": dict(Counter(roles)),
@@ -223,16 +232,12 @@ def world_stats(graphs: list[NavGraph], houses: list[House], splits: dict[str, l
         "path_length_m": float(np.mean([r.distance for r in recs])),
         "words_per_instruction": float(np.mean(words)),
         "words_per_instruction_range": [min(words), max(words)],
-        "vocab_all": len(all_tokens), "vocab_train": len(tokens),
-        "vocab_min5_train": sum(c >= 5 for c in tokens.values()),
+        "vocab_all": len(all_tokens), "vocab_train": len(train_tokens),
+        "vocab_min5_train": sum(c >= 5 for c in train_tokens.values()),
         "region_types": len(regions), "regions": dict(regions.most_common()),
         "object_categories": len({CATEGORIES[o.category].name for h in houses for o in h.objects}),
         "objects": sum(len(h.objects) for h in houses),
     }
-
-
-def _tokens(text: str) -> list[str]:
-    return [w for w in "".join(c.lower() if c.isalnum() or c in "-'" else " " for c in text).split() if w]
 
 
 def format_stats(s: dict) -> str:
