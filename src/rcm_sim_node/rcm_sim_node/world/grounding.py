@@ -1,8 +1,9 @@
 """How much an instruction tells its path apart from the other plausible paths from the same start.
 
-The issue's requirement on instructions is that from a start several plausible paths exist and only
-the instruction tells them apart. This module measures both halves with a listener that knows
-nothing of how instructions are written:
+A start alone must not give the path away, and the instruction must: from a start several plausible
+paths exist and only the words tell them apart. This module measures both halves with a listener
+that shares the world's vocabulary (the lexicon) with the instruction writer, but none of its
+templates or its choice of events:
 
 - *plausible paths*: from the episode's start, the shortest paths to every viewpoint that the path
   sampler could have chosen (4-7 edges, 5-20 m);
@@ -101,7 +102,8 @@ def plausible_goals(graph: NavGraph, start: int, limits: PathLimits | WorldPrese
     """Graph indices of every goal the path sampler could pair with `start`."""
     dist = graph.distances[start]
     goals = np.flatnonzero((dist >= limits.min_length) & (dist <= limits.max_length))
-    return [int(g) for g in goals if limits.min_edges <= len(graph.shortest_path(start, int(g))) - 1 <= limits.max_edges]
+    edges = [len(graph.shortest_path(start, int(g))) - 1 for g in goals]
+    return [int(g) for g, e in zip(goals, edges) if limits.min_edges <= e <= limits.max_edges]
 
 
 def _jaccard(a: frozenset[str], b: frozenset[str]) -> float:
@@ -181,7 +183,8 @@ def measure(houses: list[House], graphs: list[NavGraph], episodes: list[tuple[in
 
 
 def format_grounding(g: dict) -> str:
-    return (f"instruction grounding ({g['instructions']} instructions): median {g['alternatives_per_start_median']:.0f} "
+    return (f"instruction grounding ({g['instructions']} instructions): "
+            f"median {g['alternatives_per_start_median']:.0f} "
             f"plausible paths per start; a word-overlap listener picks the true path {g['top1_pct']:.1f} % "
             f"(chance {g['chance_top1_pct']:.1f} %, another path's instruction {g['control_top1_pct']:.1f} %) "
             f"and ends within {SUCCESS_RADIUS_M:.0f} m of the goal {g['goal_within_3m_pct']:.1f} % "
