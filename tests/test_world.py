@@ -134,6 +134,45 @@ def test_instructions_follow_the_path() -> None:
     assert sum("left" in t.lower() or "u-turn" in t.lower() for t in texts) >= 2
 
 
+def test_orderings_vary_and_each_room_keeps_one_name(default_world: tuple[Path, dict]) -> None:
+    import re
+
+    from rcm_sim_node.graph import NavGraph
+    from rcm_sim_node.world import lexicon as lx
+    from rcm_sim_node.world.generate import PathLimits, connectivity_records, sample_paths
+    from rcm_sim_node.world.language import Writer
+    texts = [t for r in json.loads((default_world[0] / "R2R_train.json").read_text()) for t in r["instructions"]]
+    lead = r"(^|[.,] |and (then )?)(at|when you reach|once you reach|after|when you get to|once you are in|" \
+           r"when you get into|as soon as you enter|after entering|inside|with|in) [^,.]+, "
+    fronted = sum(bool(re.search(lead, t, re.IGNORECASE)) for t in texts) / len(texts)
+    assert 0.15 < fronted < 0.85  # both orders are common
+    # one name per room within an instruction: paths whose rooms all have different region types
+    rng = np.random.default_rng(5)
+    object_names = sorted({n for c in lx.CATEGORIES for n in c.synonyms}, key=len, reverse=True)
+    checked = 0
+    for seed in range(6):
+        house = build_house("h", np.random.default_rng(seed))
+        graph = NavGraph.from_records("h", connectivity_records(house))
+        to_house = [v.idx for v in house.viewpoints if v.included]
+        for path, _ in sample_paths(graph, rng, 20, PathLimits(), set()):
+            hp = [to_house[i] for i in path]
+            rooms = {r for i in hp for r in house.vp_rooms(house.viewpoints[i])}
+            regions = [house.rooms[r].region for r in rooms]
+            if len(set(regions)) != len(regions):
+                continue
+            events = path_events(house, hp, 0.0)
+            for _ in range(5):
+                text = " " + Writer(house, rng).write(events).lower().replace(".", " ").replace(",", " ") + " "
+                for obj in object_names:  # "office chair" names a chair, not the office
+                    text = text.replace(f" {obj} ", " _ ")
+                for region in set(regions) - {"stairs"}:  # "take the stairs" names the flight, not the room
+                    names = {n for n in lx.REGIONS[region] if f" {n} " in text}
+                    longest = {n for n in names if not any(n != m and n in m for m in names)}
+                    assert len(longest) <= 1, (region, longest, text)
+                checked += 1
+    assert checked >= 50
+
+
 def test_stairs_are_described() -> None:
     for seed in range(40):
         house = build_house("h", np.random.default_rng(seed))

@@ -3,8 +3,11 @@
 The path is first turned into events: the initial turn (from the start heading to the first move),
 rooms left and entered, doorways and stairs, landmarks passed, turns at intermediate viewpoints and
 the stop location with its nearest landmark. Each of the three instructions of a path realises the
-events with its own random choices (synonyms, attributes, which optional events to mention and in
-what phrasing), then is lengthened or trimmed to the R2R range of about 20-35 words.
+events with its own random choices (synonyms, attributes, which optional events to mention, in what
+phrasing and in what order within a sentence: "turn left at the sofa" or "at the sofa, turn left",
+"stop by the bed in the bedroom" or "in the bedroom, stop by the bed", a room entered and the turn
+after it as one clause, "once you are in the kitchen, turn left"), then is lengthened or trimmed to
+the R2R range of about 20-35 words. Like an annotator, one instruction keeps one name per room.
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ from .layout import House, Obj
 
 MIN_WORDS, MAX_WORDS = 18, 36
 LANDMARK_RADIUS = 2.6  # metres from a path viewpoint for an object to count as passed
+FRONTED = 0.35  # how often a clause puts its landmark or room first ("at the sofa, turn left")
+MERGED = 0.35  # how often a room entered and the turn after it become one clause
 
 
 @dataclass
@@ -98,18 +103,24 @@ class Writer:
     def __init__(self, house: House, rng: np.random.Generator) -> None:
         self.house, self.rng = house, rng
         self.detail = float(rng.uniform(0.2, 0.9))  # how many attributes this annotator gives
+        self.names: dict[int, str] = {}  # the name this instruction gives each room, once chosen
 
     def pick(self, options: tuple[str, ...] | list[str]) -> str:
         return str(options[int(self.rng.integers(len(options)))])
 
     def room(self, idx: int) -> str:
         r = self.house.rooms[idx]
-        name = self.pick(lx.REGIONS[r.region])
+        if idx in self.names:  # a room mentioned again keeps its name, without the adjectives
+            return "the " + self.names[idx]
+        name = self.names[idx] = self.pick(lx.REGIONS[r.region])
         if self.rng.random() < 0.3 * self.detail:
             size = "small" if r.area < 12 else "large" if r.area > 22 else ""
             adjectives = lx.ROOM_SIZE_ADJ.get(size, ()) + lx.FLOOR_ADJ[r.floor_type]
             name = f"{self.pick(adjectives)} {name}"
         return "the " + name
+
+    def fronted(self) -> bool:
+        return bool(self.rng.random() < FRONTED)
 
     def obj(self, o: Obj, detail: float | None = None) -> str:
         detail = self.detail if detail is None else detail
@@ -140,6 +151,9 @@ class Writer:
             base = p((f"turn {e.detail}", f"take a {e.detail}", f"make a {e.detail} turn",
                       f"bear {e.detail}", f"go {e.detail}", f"hang a {e.detail}"))
             if e.obj is not None:
+                if self.fronted():
+                    return f"{p(('at', 'when you reach', 'once you reach', 'after', 'when you get to'))} " \
+                           f"{self.obj(e.obj)}, {base}"
                 return f"{base} {p(('at', 'by', 'near', 'when you reach', 'after'))} {self.obj(e.obj)}"
             return base
         if e.kind == "exit":
@@ -154,17 +168,25 @@ class Writer:
             return f"{p(verbs)} the {p(('stairs', 'staircase', 'stairway', 'steps'))}"
         if e.kind == "pass":
             side = f" {p(lx.SIDE[e.side])}" if e.side and self.rng.random() < 0.5 else ""
+            if side and self.fronted():
+                return f"with {self.obj(e.obj)}{side}, {p(lx.KEEP_GOING)}"
             if self.rng.random() < 0.3:
                 return f"{p(lx.KEEP_GOING)} and {p(lx.SEE)} {self.obj(e.obj)}{side}"
             return f"{p(lx.PASS)} {self.obj(e.obj)}{side}"
         if e.kind == "stop":
             stop = p(lx.STOP)
             if e.detail == "door":
+                if stop == "that is your destination":  # a sentence of its own, not a verb
+                    return f"the {p(lx.DOOR)} of {self.room(e.room)} is your destination"
                 return f"{stop} in the {p(lx.DOOR)} of {self.room(e.room)}"
             if e.obj is not None:
                 where = p(lx.STOP_NEAR)
+                thing = self.obj(e.obj, max(self.detail, 0.6))
+                if self.fronted():
+                    return p((f"in {self.room(e.room)}, {stop} {where} {thing}",
+                              f"your {p(('goal', 'destination', 'stopping point'))} is {where} {thing}"))
                 tail = p(("", "", f" in {self.room(e.room)}"))
-                return f"{stop} {where} {self.obj(e.obj, max(self.detail, 0.6))}{tail}"
+                return f"{stop} {where} {thing}{tail}"
             where = p(("in", "inside", "once you are in", "in the middle of") + lx.AT_END)
             return f"{stop} {where} {self.room(e.room)}"
         raise ValueError(e.kind)
@@ -187,11 +209,28 @@ class Writer:
             texts.append(t[0].upper() + t[1:] + ".")
         return " ".join(texts)
 
+    def clauses(self, events: list[Event]) -> list[str]:
+        """One clause per event, except that a room entered and the turn right after it may share one."""
+        out: list[str] = []
+        i = 0
+        while i < len(events):
+            e = events[i]
+            nxt = events[i + 1] if i + 1 < len(events) else None
+            if e.kind == "enter" and nxt is not None and nxt.kind == "turn" and self.rng.random() < MERGED:
+                lead = self.pick(("once you are in", "when you get into", "as soon as you enter", "after entering",
+                                  "inside"))
+                out.append(f"{lead} {self.room(e.room)}, {self.clause(nxt)}")
+                i += 2
+                continue
+            out.append(self.clause(e))
+            i += 1
+        return out
+
     def write(self, events: list[Event]) -> str:
         if self.rng.random() < 0.3:
             events = [Event("opening", room=events[0].room, optional=True)] + events
         keep = [e for e in events if not e.optional or self.rng.random() < 0.6]
-        text = self.join([self.clause(e) for e in keep])
+        text = self.join(self.clauses(keep))
         for _ in range(6):  # fit the R2R length range by re-drawing with more or less detail
             n = len(text.split())
             if n < MIN_WORDS:
@@ -202,7 +241,8 @@ class Writer:
                 keep = [e for e in keep if not e.optional]
             else:
                 break
-            text = self.join([self.clause(e) for e in keep])
+            self.names.clear()  # a fresh draw names the rooms afresh
+            text = self.join(self.clauses(keep))
         return text
 
 
