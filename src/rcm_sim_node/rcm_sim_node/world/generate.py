@@ -159,6 +159,7 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
     for i in range(n_houses):
         scan = scan_id(seed, i)
         rng = np.random.default_rng([seed, i])
+        lang_rng = np.random.default_rng([seed, i, 2])  # its own stream: rewording never moves a path
         house = build_house(scan, rng, preset.layout)
         records = connectivity_records(house)
         write_connectivity(out_dir / "connectivity" / f"{scan}_connectivity.json", records)
@@ -174,7 +175,7 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
             for path, dist in sample_paths(graph, rng, count, preset, taken):
                 vids = [graph.ids[k] for k in path]
                 heading = float(rng.uniform(0, 2 * np.pi))
-                instr = write_instructions(house, [house_index[v] for v in vids], heading, rng)
+                instr = write_instructions(house, [house_index[v] for v in vids], heading, lang_rng)
                 splits[split].append(PathRecord(path_id, scan, tuple(vids), heading, tuple(instr), round(dist, 4)))
                 episodes.append((i, path, heading, instr))
                 path_id += 1
