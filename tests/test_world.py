@@ -198,6 +198,27 @@ def test_unseen_houses_look_different_than_view_noise() -> None:
     assert (a1 >= 0).all() and a1.dtype == np.float32
 
 
+def test_unseen_houses_defeat_a_room_type_probe_fitted_on_seen_ones() -> None:
+    """The appearance gap, measured: a probe reads room types in held-out viewpoints of seen houses far
+    better than in unseen houses (the default world's figures are in stats.json)."""
+    from rcm_sim_node.world.appearance import room_type_probe
+    from rcm_sim_node.world.render import render_house
+    enc = FeatureEncoder(RenderConfig(feature_dim=128))
+    houses = [build_house(f"h{i}", np.random.default_rng([0, i])) for i in range(16)]
+    roles = ["train"] * 12 + ["val_unseen"] * 4
+    shared = enc.house_style(np.random.default_rng(99))
+    probes = {}
+    for name, style in (("own", None), ("shared", shared)):
+        feats = [render_house(h, enc, np.random.default_rng([0, i, 1]), style) for i, h in enumerate(houses)]
+        probes[name] = room_type_probe(houses, feats, roles, np.random.default_rng(0))
+    p = probes["own"]
+    assert p["fit_viewpoints"] > 300 and p["unseen_viewpoints"] > 100
+    assert p["seen_heldout_pct"] > 60 and p["seen_heldout_pct"] > p["unseen_pct"] + 25
+    # control: the same houses in one shared appearance leave no gap, so the gap is the appearance
+    c = probes["shared"]
+    assert c["unseen_pct"] > c["seen_heldout_pct"] - 10 and c["unseen_pct"] > p["unseen_pct"] + 25
+
+
 def test_features_tell_views_apart(tiny_world: Path) -> None:
     ds = R2RDataset(tiny_world, ("train",))
     f = ds.features.reshape(-1, ds.feature_dim)

@@ -28,6 +28,7 @@ from ..r2r_io import (
     write_split,
     write_tsv_features,
 )
+from .appearance import format_probe, room_type_probe
 from .grounding import format_grounding, tokens
 from .grounding import measure as measure_grounding
 from .language import write_instructions
@@ -153,7 +154,7 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
     roles = ["train"] * preset.train_houses + ["val_unseen"] * preset.unseen_houses + ["test"] * preset.unseen_houses
     splits: dict[str, list[PathRecord]] = {s: [] for s in ("train", "val_seen", "val_unseen", "test")}
     features = []
-    scans, graphs, houses = [], [], []
+    scans, graphs, houses, house_features = [], [], [], []
     path_id = 0
     episodes: list[tuple[int, list[int], float, list[str]]] = []  # for the grounding figures
     for i in range(n_houses):
@@ -167,6 +168,7 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
         graph = NavGraph.from_records(scan, records)
         feats = render_house(house, encoder, np.random.default_rng([seed, i, 1]))
         features += [(scan, records[k].image_id, feats[k]) for k in range(len(records))]
+        house_features.append(feats)
         taken: set[tuple[int, int]] = set()
         plan = [("train", preset.train_paths_per_house), ("val_seen", preset.val_seen_paths_per_house)] \
             if roles[i] == "train" else [(roles[i], preset.unseen_paths_per_house)]
@@ -201,11 +203,13 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
     stats["instruction_grounding"] = measure_grounding(houses, graphs, episodes, preset,
                                                        np.random.default_rng([seed, 7919]))
     stats["grounding_seconds"] = round(time.perf_counter() - t1, 2)
+    stats["appearance_probe"] = room_type_probe(houses, house_features, roles, np.random.default_rng([seed, 7920]))
     stats["config"] = asdict(preset)
     (out_dir / "stats.json").write_text(json.dumps(stats, indent=1))
     if verbose:
         print(format_stats(stats))
         print(format_grounding(stats["instruction_grounding"]))
+        print(format_probe(stats["appearance_probe"]))
     return stats
 
 

@@ -183,9 +183,14 @@ def semantic_panorama(house: House, vp: int, obj_table: np.ndarray | None = None
     return sem
 
 
-def render_house(house: House, encoder: FeatureEncoder, rng: np.random.Generator) -> np.ndarray:
-    """[num_viewpoints, 36, D] features of every viewpoint (excluded ones too, like real TSVs)."""
-    style = encoder.house_style(rng)
+def render_house(house: House, encoder: FeatureEncoder, rng: np.random.Generator,
+                 style: np.ndarray | None = None) -> np.ndarray:
+    """[num_viewpoints, 36, D] features of every viewpoint (excluded ones too, like real TSVs).
+
+    `style` replaces the house's own appearance (for controls); the house's draw is made either way,
+    so the view noise stays the same."""
+    own = encoder.house_style(rng)
+    style = own if style is None else style
     table = _object_table(house)
     sem = np.stack([semantic_panorama(house, v.idx, table, encoder.cfg) for v in house.viewpoints])
     return encoder(sem.reshape(-1, SEMANTIC_DIM), rng, style).reshape(len(house.viewpoints), NUM_VIEWS, -1)
