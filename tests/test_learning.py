@@ -316,6 +316,26 @@ def test_small_config_helper_keeps_paper_defaults_elsewhere() -> None:
     assert replace(cfg.rl, lr=1e-5).lr == 1e-5
 
 
+def test_gap_finding_needs_a_gap_to_shrink() -> None:
+    from rcm_trainer.report import findings
+    rows = ("RCM", "- extrinsic reward (pure SL)", "- cross-modal reasoning", "- intrinsic reward",
+            "RCM + SIL (train)", "RCM + SIL (unseen)", "Random")
+
+    def agg(rcm: tuple[float, float], sil: tuple[float, float]) -> dict:
+        out = {r: {s: {"success": (0.2, 0.0), "path_length": (9.0, 0.0), "spl": (0.2, 0.0)}
+                   for s in ("val_seen", "val_unseen", "test")} for r in rows}
+        for row, (seen, unseen) in (("RCM", rcm), ("RCM + SIL (unseen)", sil)):
+            out[row]["val_seen"]["success"], out[row]["val_unseen"]["success"] = (seen, 0.0), (unseen, 0.0)
+        return out
+
+    def gap(found: list[dict]) -> dict:
+        return next(f for f in found if "gap" in f["finding"])
+    assert gap(findings(agg((0.6, 0.3), (0.5, 0.4))))["holds"]  # 30 -> 10 points: the paper's case
+    assert not gap(findings(agg((0.6, 0.3), (0.2, 0.6))))["holds"]  # overshoot by more than the gap
+    no_gap = gap(findings(agg((0.17, 0.17), (0.14, 0.18))))
+    assert not no_gap["holds"] and "no seen/unseen gap" in no_gap["measured"]
+
+
 def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path: Path) -> None:
     """`rcm_train pipeline` on the tiny world with a few iterations per stage: both tables with every row,
     the findings, the plots; run again, each seed is taken from its summary and the tables are identical."""

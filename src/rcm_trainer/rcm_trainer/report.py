@@ -42,6 +42,9 @@ def table(agg: dict, rows: tuple[str, ...], splits: tuple[str, ...]) -> str:
     return "\n".join(lines)
 
 
+MIN_GAP = 0.01  # a seen/unseen SR gap below one point is no gap to shrink
+
+
 def findings(agg: dict) -> list[dict]:
     """Each published finding, with the measured numbers, and whether it holds here."""
     def m(row: str, split: str, key: str) -> float:
@@ -65,8 +68,11 @@ def findings(agg: dict) -> list[dict]:
           f"test PL {pl_a:.2f} vs {pl_b:.2f} m, SPL {100 * spl_a:.1f} vs {100 * spl_b:.1f}")
     gap_sil = m("RCM + SIL (unseen)", "val_seen", "success") - m("RCM + SIL (unseen)", "val_unseen", "success")
     gap_rcm = m("RCM", "val_seen", "success") - m("RCM", "val_unseen", "success")
-    check("SIL (unseen) shrinks the seen/unseen gap", gap_sil < gap_rcm,
-          f"SR gap {100 * gap_sil:.1f} (SIL unseen) vs {100 * gap_rcm:.1f} points (RCM)")
+    # shrinking needs a gap to begin with; unseen overtaking seen by more than RCM's gap is not shrinking it
+    has_gap = gap_rcm >= MIN_GAP
+    check("SIL (unseen) shrinks the seen/unseen gap", has_gap and abs(gap_sil) < gap_rcm,
+          f"SR gap {100 * gap_sil:.1f} (SIL unseen) vs {100 * gap_rcm:.1f} points (RCM)"
+          + ("" if has_gap else "; RCM has no seen/unseen gap to close"))
     a, r, o = m("RCM", "val_unseen", "success"), m("Random", "val_unseen", "success"), 1.0
     check("RCM is well above the random walker and below the oracle on val_unseen", r + 0.05 < a < o,
           f"val_unseen SR: random {100 * r:.1f}, RCM {100 * a:.1f}, oracle 100.0")
