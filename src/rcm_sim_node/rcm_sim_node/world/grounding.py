@@ -66,17 +66,20 @@ class PathDescriber:
     def __init__(self, house: House) -> None:
         self.house = house
         self.view_words: list[frozenset[str]] = [self._viewpoint_words(i) for i in range(len(house.viewpoints))]
+        # graph index -> house viewpoint index: the graph keeps the included viewpoints, in order
+        self.to_house = [v.idx for v in house.viewpoints if v.included]
 
     def _viewpoint_words(self, idx: int) -> frozenset[str]:
         h = self.house
         v = h.viewpoints[idx]
+        rooms = h.vp_rooms(v)
         words: set[str] = set()
-        for r in h.vp_rooms(v):
+        for r in rooms:
             words.update(w for n in lx.REGIONS[h.rooms[r].region] for w in tokens(n))
         if v.stair:
-            words.update(("stairs", "staircase", "stairway", "steps"))
+            words.update(lx.STAIRS_WORDS)
         for o in h.objects:
-            if o.room in h.vp_rooms(v) and np.linalg.norm(o.position[:2] - v.position[:2]) < LANDMARK_RADIUS:
+            if o.room in rooms and np.linalg.norm(o.position[:2] - v.position[:2]) < LANDMARK_RADIUS:
                 words.update(w for n in lx.CATEGORIES[o.category].synonyms for w in tokens(n))
                 words.update((o.colour, o.material, o.size, o.style))
         return frozenset(words & GROUNDED)
@@ -98,12 +101,12 @@ class PathDescriber:
         return frozenset(out)
 
 
-def plausible_goals(graph: NavGraph, start: int, limits: PathLimits | WorldPreset) -> list[int]:
-    """Graph indices of every goal the path sampler could pair with `start`."""
+def plausible_paths(graph: NavGraph, start: int, limits: PathLimits | WorldPreset) -> dict[int, list[int]]:
+    """Goal -> shortest path (graph indices) for every goal the path sampler could pair with `start`."""
     dist = graph.distances[start]
-    goals = np.flatnonzero((dist >= limits.min_length) & (dist <= limits.max_length))
-    edges = [len(graph.shortest_path(start, int(g))) - 1 for g in goals]
-    return [int(g) for g, e in zip(goals, edges) if limits.min_edges <= e <= limits.max_edges]
+    paths = {int(g): graph.shortest_path(start, int(g))
+             for g in np.flatnonzero((dist >= limits.min_length) & (dist <= limits.max_length))}
+    return {g: p for g, p in paths.items() if limits.min_edges <= len(p) - 1 <= limits.max_edges}
 
 
 def _jaccard(a: frozenset[str], b: frozenset[str]) -> float:
@@ -145,8 +148,7 @@ def measure(houses: list[House], graphs: list[NavGraph], episodes: list[tuple[in
             limits: PathLimits | WorldPreset, control_rng: np.random.Generator) -> dict:
     """Grounding figures over `episodes` = (house index, path as graph indices, start heading, instructions).
 
-    Graph indices are mapped to house viewpoint indices through the graph ids' order, which is the
-    house's included viewpoints in order (as `connectivity_records` writes them).
+    Graph indices are mapped to house viewpoint indices by `PathDescriber.to_house`.
     """
     tally = GroundingTally()
     describers: dict[int, PathDescriber] = {}
@@ -155,12 +157,13 @@ def measure(houses: list[House], graphs: list[NavGraph], episodes: list[tuple[in
         by_house.setdefault(h, []).append(k)
     for h, path, heading, instructions in episodes:
         house, graph = houses[h], graphs[h]
-        describer = describers.setdefault(h, PathDescriber(house))
-        to_house = [i for i, v in enumerate(house.viewpoints) if v.included]
-        goals = plausible_goals(graph, path[0], limits)
-        if path[-1] not in goals:
-            goals.append(path[-1])
-        described = [describer.words([to_house[i] for i in graph.shortest_path(path[0], g)], heading) for g in goals]
+        if h not in describers:
+            describers[h] = PathDescriber(house)
+        describer = describers[h]
+        paths = plausible_paths(graph, path[0], limits)
+        paths.setdefault(path[-1], list(path))
+        goals = list(paths)
+        described = [describer.words([describer.to_house[i] for i in p], heading) for p in paths.values()]
         near = graph.distances[path[-1], goals] < SUCCESS_RADIUS_M
         truth = np.array([g == path[-1] for g in goals])
         others = [k for k in by_house[h] if episodes[k][1][0] != path[0]]

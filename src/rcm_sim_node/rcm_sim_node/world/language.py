@@ -165,7 +165,7 @@ class Writer:
             return f"{p(lx.WALK)} through the {p(lx.DOOR)}"
         if e.kind == "stairs":
             verbs = lx.UP if e.detail == "up" else lx.DOWN
-            return f"{p(verbs)} the {p(('stairs', 'staircase', 'stairway', 'steps'))}"
+            return f"{p(verbs)} the {p(lx.STAIRS_WORDS)}"
         if e.kind == "pass":
             side = f" {p(lx.SIDE[e.side])}" if e.side and self.rng.random() < 0.5 else ""
             if side and self.fronted():
@@ -176,7 +176,7 @@ class Writer:
         if e.kind == "stop":
             stop = p(lx.STOP)
             if e.detail == "door":
-                if stop == "that is your destination":  # a sentence of its own, not a verb
+                if stop == lx.STOP_SENTENCE:  # it cannot take "in the doorway of ..." after it
                     return f"the {p(lx.DOOR)} of {self.room(e.room)} is your destination"
                 return f"{stop} in the {p(lx.DOOR)} of {self.room(e.room)}"
             if e.obj is not None:

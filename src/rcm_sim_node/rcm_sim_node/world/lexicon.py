@@ -223,13 +223,15 @@ WALK = ("walk", "go", "head", "move", "proceed", "continue", "make your way", "t
 ENTER = ("enter", "go into", "walk into", "step into", "head into", "come into", "move into")
 EXIT = ("exit", "leave", "walk out of", "go out of", "step out of", "get out of")
 THROUGH = ("through", "across", "past")
+STOP_SENTENCE = "that is your destination"  # a stop phrase that is a clause of its own, not a verb
 STOP = ("stop", "wait", "halt", "stand", "pause", "come to a stop", "remain", "stay", "finish", "end up",
-        "you are done", "stand still", "that is your destination")
+        "you are done", "stand still", STOP_SENTENCE)
 STOP_NEAR = ("next to", "beside", "near", "in front of", "by", "close to", "right by", "just past")
 TURN_WORD = ("turn", "make a", "take a", "bear", "veer", "swing")
 STRAIGHT = ("straight", "forward", "straight ahead", "ahead")
 AROUND = ("turn around", "turn back", "do a u-turn", "face the other way", "spin around")
 PASS = ("pass", "walk past", "go past", "move past", "walk by", "go by", "pass by")
+STAIRS_WORDS = ("stairs", "staircase", "stairway", "steps")  # what instructions call a flight of stairs
 UP = ("go up", "walk up", "climb", "head up", "take")
 DOWN = ("go down", "walk down", "descend", "head down", "take")
 THEN = ("then", "and then", "next", "after that", "afterwards", "now", "once there")
