@@ -3,7 +3,7 @@
 # workspace packages, and run. DDS never leaves loopback and every run gets its own domain id.
 PYTHON ?= python3
 VENV ?= .venv
-PKGS := rcm_interfaces_py rcm_sim_node rcm_navigator_node rcm_critic_node rcm_trainer
+PKGS := rcm_core rcm_interfaces_py rcm_world rcm_sim_node rcm_navigator_node rcm_critic_node rcm_bringup rcm_trainer
 BIN := $(VENV)/bin
 DATA ?= data
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
@@ -21,7 +21,7 @@ $(VENV)/.deps: requirements.txt
 	touch $@
 
 # A regular (not editable) install: editable wheels drop data_files, which carry the ament index
-# marker and the lib/<pkg>/ executables that `ros2 run` needs.
+# marker; tools/ros2_run_shims.py then gives the executables the lib/<pkg>/ layout `ros2 run` needs.
 # The one custom interface (the critic's scoring service), generated and compiled into the venv.
 MSGS := $(wildcard src/rcm_msgs/srv/*.srv) src/rcm_msgs/CMakeLists.txt src/rcm_msgs/package.xml tools/build_msgs.py
 $(VENV)/.msgs: $(VENV)/.deps $(MSGS)
@@ -31,6 +31,7 @@ $(VENV)/.msgs: $(VENV)/.deps $(MSGS)
 SOURCES := $(shell find src tools -name '*.py' -o -name '*.cfg' -o -name '*.xml' -o -name '*.yaml' -o -path '*/resource/*' | grep -v '/build/')
 $(VENV)/.installed: $(VENV)/.msgs $(SOURCES)
 	$(BIN)/pip install -q --no-deps --no-build-isolation --force-reinstall $(addprefix ./src/,$(PKGS))
+	$(BIN)/python tools/ros2_run_shims.py $(PKGS)
 	test -x $(BIN)/rcm_world
 	touch $@
 

@@ -20,14 +20,13 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from rcm_sim_node.dataset import R2RDataset
-from rcm_sim_node.env import PanoramicEnv
-from rcm_sim_node.graph import NavGraph
-from rcm_sim_node.r2r_io import write_connectivity
-from rcm_sim_node.world.generate import PRESETS, connectivity_records, generate, scan_id
-from rcm_sim_node.world.layout import build_house
-
-SPLITS = ("train", "val_seen", "val_unseen", "test")
+from rcm_core.conventions import SPLITS
+from rcm_core.dataset import R2RDataset
+from rcm_core.env import PanoramicEnv
+from rcm_core.graph import NavGraph
+from rcm_core.r2r_io import write_connectivity
+from rcm_world.generate import PRESETS, connectivity_records, generate, scan_id
+from rcm_world.layout import build_house
 
 
 def load(data: Path, repeats: int = 3) -> tuple[R2RDataset, float, float]:

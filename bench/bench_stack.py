@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rcm_bringup.demo import navigator_params, run_stack
 from rcm_navigator_node.decider import Decider
-from rcm_sim_node.demo import navigator_params, run_stack
 from rcm_sim_node.simulator import Simulator
-from rcm_sim_node.world.generate import PRESETS, generate
 from rcm_trainer.context import Context
+from rcm_world.generate import PRESETS, generate
 
 from rcm_trainer.config import load_config
 

@@ -16,7 +16,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
-from rcm_navigator_node.agent import NavigatorAgent
+from rcm_core.rollout import NavigatorAgent
 from rcm_trainer.context import Context, batches
 from rcm_trainer.critic_stage import critic_scores
 from rcm_trainer.reinforce import advantages, reinforce_loss
@@ -93,7 +93,7 @@ def main() -> None:
     report = {"matmul_gflops_fp32_2048": peak, "threads": torch.get_num_threads()}
     with tempfile.TemporaryDirectory() as tmp:
         report["default"] = bench(args.data, Path(tmp) / "a", args.iterations)
-        from rcm_sim_node.world.generate import PRESETS, generate
+        from rcm_world.generate import PRESETS, generate
         d2048 = Path(tmp) / "d2048"
         preset = PRESETS["default"]
         generate(d2048, replace(preset, render=replace(preset.render, feature_dim=2048)), feature_format="hdf5",

@@ -78,7 +78,7 @@ def hand_dir(tmp_path: Path) -> Path:
 
 @pytest.fixture(scope="session")
 def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from rcm_sim_node.world.generate import PRESETS, generate
+    from rcm_world.generate import PRESETS, generate
 
     out = tmp_path_factory.mktemp("tiny_world")
     generate(out, PRESETS["tiny"], seed=0, verbose=False)

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import torch
 from conftest import small_config
-from rcm_critic_node.critic_node import TrajectoryScorer
-from rcm_navigator_node.beam import BeamConfig
+from rcm_core.beam_search import BeamConfig
+from rcm_core.dataset import R2RDataset
+from rcm_critic_node.scorer import TrajectoryScorer
 from rcm_navigator_node.decider import BeamPlanner, Decider
-from rcm_sim_node.dataset import R2RDataset
 from rcm_sim_node.simulator import Simulator
 
 
@@ -49,7 +49,7 @@ def _walk(sim: Simulator, decider: Decider, scorer: TrajectoryScorer | None) -> 
 
 
 def test_beam_mode_walks_the_path_the_trainer_chooses(tiny_world: Path, tiny_models: dict, tmp_path: Path) -> None:
-    from rcm_trainer.beam import beam_search
+    from rcm_trainer.beam_eval import beam_search
     from rcm_trainer.context import Context
 
     ctx = Context.create(small_config(tiny_world, tmp_path))

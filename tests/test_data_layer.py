@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import HAND_DIM, HAND_SCAN, hand_feature, vid, write_hand_dataset
-from rcm_sim_node.dataset import R2RDataset
-from rcm_sim_node.errors import DataError
-from rcm_sim_node.graph import NavGraph
-from rcm_sim_node.r2r_io import iter_hdf5_features, iter_tsv_features, read_connectivity, write_hdf5_features
+from rcm_core.dataset import R2RDataset
+from rcm_core.errors import DataError
+from rcm_core.graph import NavGraph
+from rcm_core.r2r_io import iter_hdf5_features, iter_tsv_features, read_connectivity, write_hdf5_features
 
 
 def test_connectivity_and_graph_drop_excluded_viewpoints(hand_dir: Path) -> None:
@@ -153,8 +153,8 @@ def test_split_field_errors(hand_dir: Path) -> None:
 
 
 def test_distances_cached_for_100_houses() -> None:
-    from rcm_sim_node.world.generate import connectivity_records
-    from rcm_sim_node.world.layout import build_house
+    from rcm_world.generate import connectivity_records
+    from rcm_world.layout import build_house
     houses = [build_house(f"h{i}", np.random.default_rng(i)) for i in range(100)]
     graphs = [NavGraph.from_records(h.scan, connectivity_records(h)) for h in houses]
     for g in graphs:

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import hand_feature, vid
-from rcm_sim_node.dataset import R2RDataset
-from rcm_sim_node.env import STOP, PanoramicEnv
-from rcm_sim_node.geometry import closest_view, orientation_feature, view_orientation
+from rcm_core.dataset import R2RDataset
+from rcm_core.env import STOP, PanoramicEnv
+from rcm_core.geometry import closest_view, orientation_feature, view_orientation
 
 
 @pytest.fixture
@@ -88,8 +88,8 @@ def test_free_mode_start_override(env: PanoramicEnv) -> None:
 
 
 def test_tiny_world_oracle_succeeds_everywhere(tiny_world: Path) -> None:
-    from rcm_sim_node.baselines import run_oracle
-    from rcm_sim_node.metrics import evaluate, parse_results
+    from rcm_core.metrics import evaluate, parse_results
+    from rcm_world.baselines import run_oracle
     ds = R2RDataset(tiny_world, ("train", "val_unseen"))
     env = PanoramicEnv(ds)
     for split in ("train", "val_unseen"):
@@ -101,7 +101,7 @@ def test_tiny_world_oracle_succeeds_everywhere(tiny_world: Path) -> None:
 
 
 def test_random_walker_takes_five_real_edges(tiny_world: Path) -> None:
-    from rcm_sim_node.baselines import RANDOM_STEPS, run_random_walker
+    from rcm_world.baselines import RANDOM_STEPS, run_random_walker
     ds = R2RDataset(tiny_world, ("val_unseen",))
     env = PanoramicEnv(ds)
     eps = ds.splits["val_unseen"]
@@ -115,7 +115,7 @@ def test_random_walker_takes_five_real_edges(tiny_world: Path) -> None:
 
 
 def test_forward_candidate_follows_the_r2r_forward_action() -> None:
-    from rcm_sim_node.baselines import forward_candidate
+    from rcm_world.baselines import forward_candidate
     heads = np.array([0.0, math.pi / 2, math.pi])
     assert forward_candidate(heads, 0.1) == 1  # nearest the view centre
     assert forward_candidate(heads, math.pi - 0.4) == 3
@@ -129,7 +129,7 @@ def test_forward_candidate_follows_the_r2r_forward_action() -> None:
 def test_random_heading_walks_forward_and_baselines_cli(tiny_world: Path, tmp_path: Path) -> None:
     import json
 
-    from rcm_sim_node.baselines import forward_candidate, main, run_random_heading
+    from rcm_world.baselines import forward_candidate, main, run_random_heading
     ds = R2RDataset(tiny_world, ("val_unseen",))
     env = PanoramicEnv(ds)
     eps = ds.splits["val_unseen"]

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import torch
 from conftest import small_config
-from rcm_critic_node.speaker import CriticConfig, MatchingCritic
-from rcm_navigator_node.agent import Rollout
-from rcm_navigator_node.checkpoint import CheckpointError, load_model, save_checkpoint
-from rcm_navigator_node.language import EOS, PAD, UNK, Vocabulary, load_glove, tokenize
-from rcm_navigator_node.model import Attention, Navigator, NavigatorConfig
+from rcm_core.checkpoint import CheckpointError, load_model, save_checkpoint
+from rcm_core.critic import CriticConfig, MatchingCritic
+from rcm_core.model import Attention, Navigator, NavigatorConfig
+from rcm_core.rollout import Rollout
+from rcm_core.vocabulary import EOS, PAD, UNK, Vocabulary, load_glove, tokenize
 from rcm_trainer.reinforce import advantages, discounted_returns, extrinsic_rewards, reinforce_loss
 
 from rcm_trainer.config import RLConfig, load_config
@@ -203,7 +203,7 @@ def test_config_overrides_and_errors(tmp_path: Path) -> None:
 
 
 def test_sil_exploration_never_reads_paths_or_goals(tiny_world: Path, tmp_path: Path) -> None:
-    from rcm_sim_node.dataset import Episode
+    from rcm_core.dataset import Episode
     from rcm_trainer.context import Context
     from rcm_trainer.sil import explore
 
@@ -273,7 +273,7 @@ import sys, torch
 import torch.distributed as dist
 sys.path[:0] = sys.argv[3].split(':')
 from conftest import small_config
-from rcm_navigator_node.agent import NavigatorAgent
+from rcm_core.rollout import NavigatorAgent
 from rcm_trainer.context import Context, batches, fit
 from rcm_trainer.supervised import sl_loss
 dist.init_process_group('gloo')

@@ -11,9 +11,9 @@ from pathlib import Path
 import networkx as nx
 import pytest
 from conftest import vid
-from rcm_sim_node.dataset import R2RDataset
-from rcm_sim_node.errors import DataError
-from rcm_sim_node.metrics import cls, dtw, evaluate, ndtw, parse_results, sdtw
+from rcm_core.dataset import R2RDataset
+from rcm_core.errors import DataError
+from rcm_core.metrics import cls, dtw, evaluate, ndtw, parse_results, sdtw
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +98,7 @@ def test_eval_cli_table_json_and_clean_errors(hand_dir: Path, tmp_path: Path) ->
     good = tmp_path / "res.json"
     good.write_text(json.dumps(_results({"7_0": list("ABC"), "7_1": list("ABABCDE"), "7_2": list("AB")})))
     out = tmp_path / "scores.json"
-    cmd = [sys.executable, "-m", "rcm_sim_node.evaluate_cli", str(good), "--data", str(hand_dir),
+    cmd = [sys.executable, "-m", "rcm_core.evaluate_cli", str(good), "--data", str(hand_dir),
            "--split", "val_seen", "--json", str(out)]
     run = subprocess.run(cmd, capture_output=True, text=True, check=True)
     assert "| agent | 3 | 6.33 | 3.00 | 66.7 | 33.3 | 33.3 |" in run.stdout

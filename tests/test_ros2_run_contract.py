@@ -1,4 +1,4 @@
-"""The `ros2 run PKG EXE` contract without ros2cli (ROS2_NOTES.md): for the venv install and a colcon build,
+"""The `ros2 run PKG EXE` contract without ros2cli (docs/ros_interface.md): for the venv install and a colcon build,
 ament_index finds each package and exactly one executable per name sits in <prefix>/lib/<pkg>/ and runs."""
 
 from __future__ import annotations

@@ -15,15 +15,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from rcm_navigator_node.agent import NavigatorAgent
-from rcm_navigator_node.checkpoint import load_model
-from rcm_navigator_node.model import Navigator, NavigatorConfig
-from rcm_sim_node.dataset import R2RDataset
-from rcm_sim_node.demo import run_stack, summarize_run
-from rcm_sim_node.env import PanoramicEnv
-from rcm_sim_node.launch import Stack, ros_env, wait_for
-from rcm_sim_node.metrics import score_episode
-from rcm_sim_node.replay import read_results, topic_counts
+from rcm_bringup.demo import run_stack, summarize_run
+from rcm_bringup.launch import Stack, ros_env, wait_for
+from rcm_bringup.replay import read_results, topic_counts
+from rcm_core.checkpoint import load_model
+from rcm_core.dataset import R2RDataset
+from rcm_core.env import PanoramicEnv
+from rcm_core.metrics import score_episode
+from rcm_core.model import Navigator, NavigatorConfig
+from rcm_core.rollout import NavigatorAgent
 
 
 def offline_greedy(data: Path, checkpoint: Path, split: str, n: int) -> tuple[list[dict], dict[str, list[str]]]:
@@ -71,7 +71,7 @@ def test_dataset_mode_parity_recorder_and_replay(tiny_world: Path, tiny_models: 
     listener = subprocess.Popen([sys.executable, "-c", LISTENER, "observation", "3"], env=ros_env(replay_domain),
                                 stdout=subprocess.PIPE, text=True)
     time.sleep(2.0)
-    rep = subprocess.run([sys.executable, "-m", "rcm_sim_node.replay", str(run["bag"]), "--fast", "--summary",
+    rep = subprocess.run([sys.executable, "-m", "rcm_bringup.replay", str(run["bag"]), "--fast", "--summary",
                           str(tmp_path / "summary"), "--data", str(tiny_world)], env=ros_env(replay_domain),
                          capture_output=True, text=True, timeout=120)
     assert rep.returncode == 0, rep.stderr
@@ -121,7 +121,7 @@ def test_free_mode_and_bad_instructions(tiny_world: Path, tiny_models: dict, tmp
         assert wait_for(lambda: "ready:" in stack.procs["navigator"].output(), 60)
         assert wait_for(lambda: "ready:" in stack.procs["critic"].output(), 60)
         def say(text: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
-            return subprocess.run([sys.executable, "-m", "rcm_sim_node.say", text, "--timeout", str(timeout)],
+            return subprocess.run([sys.executable, "-m", "rcm_bringup.say", text, "--timeout", str(timeout)],
                                   env=env, capture_output=True, text=True, timeout=90)
 
         ok = say("Walk past the sofa, turn left into the kitchen and stop by the fridge.")
@@ -228,7 +228,7 @@ def test_bad_moves_wrong_features_and_absent_critic(tiny_world: Path, tiny_model
 def test_wrong_feature_size_is_reported(tiny_models: dict, tmp_path: Path, domain_id: int) -> None:
     from dataclasses import replace
 
-    from rcm_sim_node.world.generate import PRESETS, generate
+    from rcm_world.generate import PRESETS, generate
     world16 = tmp_path / "w16"
     generate(world16, replace(PRESETS["tiny"], render=replace(PRESETS["tiny"].render, feature_dim=16)), verbose=False)
     stack = Stack(domain_id, tmp_path / "logs")
@@ -319,7 +319,7 @@ rclpy.shutdown()
 
 
 def test_critic_scoring_service(tiny_models: dict, tmp_path: Path, domain_id: int) -> None:
-    from rcm_critic_node.critic_node import TrajectoryScorer
+    from rcm_critic_node.scorer import TrajectoryScorer
 
     scorer = TrajectoryScorer(tiny_models["critic"])
     f = scorer.feature_dim + 128
@@ -357,7 +357,7 @@ def test_critic_scoring_service(tiny_models: dict, tmp_path: Path, domain_id: in
 def test_beam_mode_over_dds_walks_the_path_the_trainer_chooses(tiny_world: Path, tiny_models: dict, tmp_path: Path,
                                                                domain_id: int) -> None:
     from conftest import small_config
-    from rcm_trainer.beam import beam_search
+    from rcm_trainer.beam_eval import beam_search
     from rcm_trainer.context import Context
 
     n = 6

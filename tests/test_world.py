@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rcm_sim_node.dataset import R2RDataset
-from rcm_sim_node.world.generate import PRESETS, generate
-from rcm_sim_node.world.language import path_events, write_instructions
-from rcm_sim_node.world.layout import build_house
-from rcm_sim_node.world.render import SEMANTIC_DIM, FeatureEncoder, RenderConfig, semantic_panorama
+from rcm_core.dataset import R2RDataset
+from rcm_world.generate import PRESETS, generate
+from rcm_world.instructions import path_events, write_instructions
+from rcm_world.layout import build_house
+from rcm_world.render import SEMANTIC_DIM, FeatureEncoder, RenderConfig, semantic_panorama
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +67,9 @@ def test_only_the_instruction_tells_the_plausible_paths_apart(default_world: tup
 
 
 def test_path_words_are_what_the_walker_perceives() -> None:
-    from rcm_sim_node.world import lexicon as lx
-    from rcm_sim_node.world.grounding import PathDescriber, tokens
+    from rcm_world.grounding import PathDescriber, tokens
+
+    from rcm_world import lexicon as lx
     house = build_house("h", np.random.default_rng(3))
     nb = house.neighbors()
     start = next(v.idx for v in house.viewpoints if v.included and v.door < 0 and len(nb[v.idx]) >= 2)
@@ -137,10 +138,11 @@ def test_instructions_follow_the_path() -> None:
 def test_orderings_vary_and_each_room_keeps_one_name(default_world: tuple[Path, dict]) -> None:
     import re
 
-    from rcm_sim_node.graph import NavGraph
-    from rcm_sim_node.world import lexicon as lx
-    from rcm_sim_node.world.generate import PathLimits, connectivity_records, sample_paths
-    from rcm_sim_node.world.language import Writer
+    from rcm_core.graph import NavGraph
+    from rcm_world.generate import PathLimits, connectivity_records, sample_paths
+    from rcm_world.instructions import Writer
+
+    from rcm_world import lexicon as lx
     texts = [t for r in json.loads((default_world[0] / "R2R_train.json").read_text()) for t in r["instructions"]]
     lead = r"(^|[.,] |and (then )?)(at|when you reach|once you reach|after|when you get to|once you are in|" \
            r"when you get into|as soon as you enter|after entering|inside|with|in) [^,.]+, "
@@ -201,8 +203,8 @@ def test_unseen_houses_look_different_than_view_noise() -> None:
 def test_unseen_houses_defeat_a_room_type_probe_fitted_on_seen_ones() -> None:
     """The appearance gap, measured: a probe reads room types in held-out viewpoints of seen houses far
     better than in unseen houses (the default world's figures are in stats.json)."""
-    from rcm_sim_node.world.appearance import room_type_probe
-    from rcm_sim_node.world.render import render_house
+    from rcm_world.appearance import room_type_probe
+    from rcm_world.render import render_house
     enc = FeatureEncoder(RenderConfig(feature_dim=128))
     houses = [build_house(f"h{i}", np.random.default_rng([0, i])) for i in range(16)]
     roles = ["train"] * 12 + ["val_unseen"] * 4
@@ -231,6 +233,6 @@ def test_features_tell_views_apart(tiny_world: Path) -> None:
 def test_cli_rejects_bad_dimension_cleanly(tmp_path: Path) -> None:
     import subprocess
     import sys
-    run = subprocess.run([sys.executable, "-m", "rcm_sim_node.world.generate", "--preset", "tiny", "--out",
+    run = subprocess.run([sys.executable, "-m", "rcm_world.generate", "--preset", "tiny", "--out",
                           str(tmp_path), "--feature-dim", "0"], capture_output=True, text=True)
     assert run.returncode == 2 and "Traceback" not in run.stderr and "--feature-dim 0" in run.stderr

@@ -3,14 +3,15 @@
 <package format="3">
   <name>rcm_critic_node</name>
   <version>0.1.0</version>
-  <description>Matching critic (speaker) of RCM and the critic node</description>
+  <description>The critic node: the matching critic of RCM scoring trajectories with the cycle-reconstruction reward</description>
   <maintainer email="rcm-nav@example.org">RCM navigation stack developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>rcm_core</exec_depend>
   <exec_depend>rcm_interfaces_py</exec_depend>
-  <exec_depend>rcm_navigator_node</exec_depend>
   <exec_depend>rcm_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
   <exec_depend>python3-pytorch</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

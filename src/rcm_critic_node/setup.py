@@ -1,16 +1,29 @@
-"""Install script of rcm_critic_node (ament_python; see tools/ament_setup.py for the two layouts)."""
+"""Install script of rcm_critic_node (ament_python; setup.cfg puts the executables in lib/<pkg> for `ros2 run`)."""
 
-import sys
-from pathlib import Path
+from glob import glob
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
-from ament_setup import ament_setup  # noqa: E402
+from setuptools import find_packages, setup
 
-ament_setup(
-    __file__,
-    "rcm_critic_node",
-    "Matching critic (speaker) of RCM and the critic node",
-    scripts={
-        "rcm_critic_node": "rcm_critic_node.critic_node:main",
-    },
+PACKAGE = "rcm_critic_node"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "tests"]),
+    package_data={PACKAGE: ["assets/*.pt"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="RCM navigation stack developers",
+    maintainer_email="rcm-nav@example.org",
+    description=("The critic node: the matching critic of RCM scoring trajectories with the cycle-reconstruction"
+                 " reward"),
+    license="Apache-2.0",
+    entry_points={"console_scripts": [
+        "rcm_critic_node = rcm_critic_node.critic_node:main",
+    ]},
 )

@@ -7,9 +7,11 @@
   <maintainer email="rcm-nav@example.org">RCM navigation stack developers</maintainer>
   <license>Apache-2.0</license>
 
-
+  <exec_depend>rcm_core</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -3,14 +3,15 @@
 <package format="3">
   <name>rcm_navigator_node</name>
   <version>0.1.0</version>
-  <description>Reasoning navigator policy of RCM and the navigator node</description>
+  <description>The navigator node: the reasoning navigator of RCM deciding moves from observations</description>
   <maintainer email="rcm-nav@example.org">RCM navigation stack developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>rcm_core</exec_depend>
   <exec_depend>rcm_interfaces_py</exec_depend>
-  <exec_depend>rcm_sim_node</exec_depend>
   <exec_depend>rcm_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-pytorch</exec_depend>
 

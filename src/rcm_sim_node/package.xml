@@ -3,15 +3,16 @@
 <package format="3">
   <name>rcm_sim_node</name>
   <version>0.1.0</version>
-  <description>R2R-format world, procedural houses, batched panoramic environment, official metrics and the simulator node</description>
+  <description>The simulator node: serves R2R-format episodes, applies moves, reports the official metrics</description>
   <maintainer email="rcm-nav@example.org">RCM navigation stack developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>rcm_core</exec_depend>
+  <exec_depend>rcm_world</exec_depend>
   <exec_depend>rcm_interfaces_py</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-h5py</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,23 +1,28 @@
-"""Install script of rcm_sim_node (ament_python; see tools/ament_setup.py for the two layouts)."""
+"""Install script of rcm_sim_node (ament_python; setup.cfg puts the executables in lib/<pkg> for `ros2 run`)."""
 
-import sys
-from pathlib import Path
+from glob import glob
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
-from ament_setup import ament_setup  # noqa: E402
+from setuptools import find_packages, setup
 
-ament_setup(
-    __file__,
-    "rcm_sim_node",
-    "R2R-format world, procedural houses, batched panoramic environment, official metrics and the simulator node",
-    scripts={
-        "rcm_world": "rcm_sim_node.world.generate:main",
-        "rcm_eval": "rcm_sim_node.evaluate_cli:main",
-        "rcm_baselines": "rcm_sim_node.baselines:main",
-        "rcm_sim_node": "rcm_sim_node.sim_node:main",
-        "rcm_record": "rcm_sim_node.recorder:main",
-        "rcm_replay": "rcm_sim_node.replay:main",
-        "rcm_demo": "rcm_sim_node.demo:main",
-        "rcm_say": "rcm_sim_node.say:main",
-    },
+PACKAGE = "rcm_sim_node"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "tests"]),
+    package_data={PACKAGE: []},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="RCM navigation stack developers",
+    maintainer_email="rcm-nav@example.org",
+    description="The simulator node: serves R2R-format episodes, applies moves, reports the official metrics",
+    license="Apache-2.0",
+    entry_points={"console_scripts": [
+        "rcm_sim_node = rcm_sim_node.sim_node:main",
+    ]},
 )

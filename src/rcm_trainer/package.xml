@@ -7,13 +7,13 @@
   <maintainer email="rcm-nav@example.org">RCM navigation stack developers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>rcm_sim_node</exec_depend>
-  <exec_depend>rcm_navigator_node</exec_depend>
-  <exec_depend>rcm_critic_node</exec_depend>
+  <exec_depend>rcm_core</exec_depend>
+  <exec_depend>rcm_world</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-pytorch</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,1 +1,1 @@
-"""Matching critic (speaker) of RCM and the critic node."""
+"""rcm_critic_node: the critic node and its ROS-free core, the trajectory scorer."""

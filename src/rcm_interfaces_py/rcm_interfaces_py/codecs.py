@@ -25,16 +25,14 @@ import array
 import math
 
 import numpy as np
+from rcm_core.conventions import MAX_FEATURE_DIM, NUM_VIEWS, ORIENT_DIM
 from std_msgs.msg import Float32MultiArray, Float64MultiArray, Int32MultiArray, MultiArrayDimension
 
 from .messages import (
     MAX_CANDIDATES,
-    MAX_FEATURE_DIM,
     MAX_ID_CHARS,
     MAX_INSTRUCTION_CHARS,
     MAX_STEPS,
-    NUM_VIEWS,
-    ORIENT_DIM,
     RESULT_METRICS,
     Candidate,
     CompletedTrajectory,
@@ -130,7 +128,8 @@ def encode_observation(obs: Observation) -> Float32MultiArray:
     feats = np.zeros((k, d + ORIENT_DIM), np.float32)
     for i, c in enumerate(obs.candidates):
         if np.shape(c.feature) != (d + ORIENT_DIM,):
-            raise MessageError(f"observation: candidate {i} feature shape {np.shape(c.feature)} is not [{d + 128}]")
+            raise MessageError(f"observation: candidate {i} feature shape {np.shape(c.feature)} "
+                               f"is not [{d + ORIENT_DIM}]")
         feats[i] = c.feature
     head = np.array([obs.heading, obs.elevation] + [c.heading for c in obs.candidates] +
                     [c.elevation for c in obs.candidates], np.float32)

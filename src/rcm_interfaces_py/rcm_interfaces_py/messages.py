@@ -11,12 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-STOP = 0
-ORIENT_DIM = 128
-NUM_VIEWS = 36
 MAX_CANDIDATES = 64
-MAX_FEATURE_DIM = 16384
-MAX_STEPS = 64
+MAX_STEPS = 64  # bound on decisions in one trajectory message
 MAX_ID_CHARS = 128
 MAX_INSTRUCTION_CHARS = 4096
 MAX_SCORE_BATCH = 64  # trajectories per scoring-service request

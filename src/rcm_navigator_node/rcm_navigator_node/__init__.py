@@ -1,1 +1,1 @@
-"""Reasoning navigator policy of RCM and the navigator node."""
+"""rcm_navigator_node: the navigator node and its ROS-free core, the decider."""

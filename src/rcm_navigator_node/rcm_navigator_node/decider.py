@@ -1,12 +1,16 @@
-"""The navigator node's ROS-free core: turns observations into moves with a loaded navigator.
+"""The navigator node's ROS-free core: turns observations into decisions with a loaded navigator.
 
 Owns per-episode state (encoded instruction, trajectory LSTM state, previous action) and the match
 between an observation and its instruction (observations name their instruction by key; one that
 arrives before its instruction waits for it). A new instruction drops any episode in progress, so it
 starts over cleanly. Greedy by default; sampling as an option; or critic-reranked beam search over a
 pre-explored map (`BeamPlanner`): at the first observation of an episode the decider searches and
-waits for the critic's scores of the finished hypotheses (`pending`, `complete_plan`), then walks the
-chosen path, falling back to greedy decisions if the world does not match the map.
+returns a decision that waits for the critic's scores of the finished hypotheses (`Decision.scoring`);
+`complete_plan` takes the scores, and the decider then walks the chosen path, falling back to greedy
+decisions if the world does not match the map.
+
+Every entry point returns a `Decision`: the move to publish (if any), why there is none yet, the
+scoring request to send, and what to report. The node acts on it and holds no decider state.
 """
 
 from __future__ import annotations
@@ -16,17 +20,41 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rcm_core.beam_search import BeamConfig, BeamSearchResult, beam_search, rerank
+from rcm_core.checkpoint import load_model
+from rcm_core.conventions import STOP
+from rcm_core.dataset import Episode, R2RDataset
+from rcm_core.env import BatchObservation, PanoramicEnv
+from rcm_core.model import Navigator, NavigatorConfig
+from rcm_core.rollout import observation_tensors
+from rcm_core.vocabulary import UNK
 from rcm_interfaces_py.messages import MoveCommand, Observation, instruction_key, normalize_instruction
-from rcm_sim_node.dataset import Episode, R2RDataset
-from rcm_sim_node.env import PanoramicEnv
-from rcm_sim_node.geometry import view_orientation
-
-from .beam import BeamConfig, BeamSearchResult, beam_search, rerank
-from .checkpoint import load_model
-from .language import UNK
-from .model import Navigator, NavigatorConfig
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "assets" / "navigator_default.pt"
+WAIT_INSTRUCTION = "instruction"  # Decision.waiting: the observation's instruction has not arrived
+WAIT_CRITIC = "critic"  # Decision.waiting: beam mode needs the critic's scores of its hypotheses
+
+
+@dataclass(frozen=True)
+class ScoringRequest:
+    """Beam mode: the finished hypotheses of one search, to be scored by the critic. Its identity ties
+    the critic's answer to the search it was asked for (`Decider.is_current`)."""
+
+    observation: Observation
+    result: BeamSearchResult
+
+    def items(self) -> list[tuple[np.ndarray, np.ndarray, str]]:
+        """(panoramas [T, 36, D+128], actions [T, D+128], instruction) of each finished hypothesis."""
+        return self.result.critic_items()
+
+
+@dataclass(frozen=True)
+class Decision:
+    move: MoveCommand | None = None  # publish this on cmd_move
+    waiting: str | None = None  # WAIT_INSTRUCTION or WAIT_CRITIC when there is no move yet
+    scoring: ScoringRequest | None = None  # with WAIT_CRITIC: what to ask the critic to score
+    notice: str | None = None  # worth reporting on `status` (a fallback, unknown words)
+    info: str | None = None  # worth logging (what a beam search did)
 
 
 @dataclass
@@ -89,43 +117,46 @@ class Decider:
         self.waiting: Observation | None = None  # an observation whose instruction has not arrived yet
         self.unknown_words = (0, 0)  # (unknown, total) tokens of the current instruction
         self.planner = planner
-        self.pending: tuple[Observation, BeamSearchResult] | None = None  # beam mode: awaiting critic scores
-        self.notice: str | None = None  # something the node should report (the plan was abandoned)
+        self._scoring: ScoringRequest | None = None  # beam mode: the search awaiting critic scores
         if planner is not None and planner.dataset.feature_dim != self.feature_dim:
             raise ValueError(f"beam map {planner.dataset.feature_file} has features of dimension "
                              f"{planner.dataset.feature_dim}; the navigator ({path}) expects {self.feature_dim}")
 
     @torch.no_grad()
-    def set_instruction(self, text: str) -> MoveCommand | None:
+    def set_instruction(self, text: str) -> Decision:
         """A new instruction (raises InstructionError if unusable); answers a waiting observation."""
         text = normalize_instruction(text)
         if text == self.instruction:
-            return None
+            return Decision()
         self.instruction, self.key = text, instruction_key(text)
         tokens, lengths = self.vocab.batch([text])
         ids = tokens[0, : lengths[0] - 1]
-        self.unknown_words = (int((ids == UNK).sum()), len(ids))
+        unknown, total = self.unknown_words = (int((ids == UNK).sum()), len(ids))
+        notice = (f"instruction: {unknown} of {total} words are not in the vocabulary"
+                  if total and unknown * 2 > total else None)
         self.words = self.model.encode(torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
         self.episode = None  # start over cleanly
-        self.pending = None
+        self._scoring = None
         waiting, self.waiting = self.waiting, None
         if waiting is not None and waiting.instruction_key == self.key:
-            return self.decide(waiting)
-        return None
+            decision = self.decide(waiting)
+            return Decision(decision.move, decision.waiting, decision.scoring, notice or decision.notice,
+                            decision.info)
+        return Decision(notice=notice)
 
     @torch.no_grad()
-    def decide(self, obs: Observation) -> MoveCommand | None:
-        """The move for an observation; None while its instruction has not arrived. Raises ValueError."""
+    def decide(self, obs: Observation) -> Decision:
+        """The decision for an observation. Raises ValueError for one that does not fit."""
         if obs.feature_dim != self.feature_dim:
             raise ValueError(f"observation has features of dimension {obs.feature_dim}; the navigator "
                              f"({self.checkpoint}) expects {self.feature_dim}")
         if obs.instruction_key != self.key:
             self.waiting = obs
-            return None
+            return Decision(waiting=WAIT_INSTRUCTION)
         ep = self.episode
         if ep is not None and ep.serial == obs.episode and ep.last_move is not None \
                 and obs.step == ep.last_move.step:
-            return ep.last_move  # the simulator re-sent an observation: answer it the same way again
+            return Decision(ep.last_move)  # the simulator re-sent an observation: answer it the same way again
         if ep is None or ep.serial != obs.episode:
             if obs.step != 0:
                 raise ValueError(f"observation joins episode {obs.episode} at step {obs.step}; waiting for the next "
@@ -135,55 +166,59 @@ class Decider:
         elif obs.step != ep.step:
             raise ValueError(f"observation for step {obs.step} of episode {obs.episode}, expected step {ep.step}")
         if self.mode == "beam" and ep.plan is None:
-            if self.pending is None or self.pending[0].episode != obs.episode:
-                self.pending = (obs, self.planner.search(self.model, obs, self.instruction, self.words, self.device))
-            return None  # the node asks the critic to score the hypotheses, then calls complete_plan
-        pano = np.concatenate([obs.panorama, view_orientation(obs.heading, obs.elevation)], axis=1)
-        cands = np.zeros((1 + len(obs.candidates), self.model.cfg.input_dim), np.float32)
-        for i, c in enumerate(obs.candidates):
-            cands[1 + i] = c.feature
-        pano_t = torch.from_numpy(pano).unsqueeze(0).to(self.device)
-        cand_t = torch.from_numpy(cands).unsqueeze(0).to(self.device)
-        mask = torch.ones(1, len(cands), dtype=torch.bool, device=self.device)
+            if self._scoring is None or self._scoring.observation.episode != obs.episode:
+                result = self.planner.search(self.model, obs, self.instruction, self.words, self.device)
+                self._scoring = ScoringRequest(obs, result)
+            return Decision(waiting=WAIT_CRITIC, scoring=self._scoring)
+        batch = BatchObservation.single(obs.panorama, obs.heading, obs.elevation,
+                                        [c.feature for c in obs.candidates], [c.viewpoint for c in obs.candidates],
+                                        obs.viewpoint)
+        pano_t, cand_t, mask = observation_tensors(batch, self.device)
         logits, ep.state = self.model.step(*self.words, pano_t, cand_t, mask, ep.prev, ep.state)
         if self.mode == "sample":
             action = int(torch.multinomial(torch.softmax(logits, 1), 1, generator=self.generator))
         else:
             action = int(logits.argmax(1))
+        notice = None
         if ep.plan:
-            action = self._planned_action(ep, obs, action)
+            action, notice = self._planned_action(ep, obs, action)
         ep.prev = cand_t[:, action]
         ep.step += 1
         ep.last_move = MoveCommand(obs.episode, obs.step, action)
-        return ep.last_move
+        return Decision(ep.last_move, notice=notice)
 
-    def scoring_request(self) -> list[tuple[np.ndarray, np.ndarray, str]]:
-        """Beam mode: (panoramas, actions, instruction) of each finished hypothesis, for the critic."""
-        return self.pending[1].critic_items() if self.pending else []
+    def is_current(self, request: ScoringRequest | None) -> bool:
+        """Whether `request` is still the search the decider waits on (not replaced by a new instruction or
+        episode)."""
+        return request is not None and request is self._scoring
 
     @torch.no_grad()
-    def complete_plan(self, speaker_log_probs=None) -> MoveCommand | None:
-        """Choose the path (by the critic's log p(X | tau) when given) and answer the waiting observation."""
-        if self.pending is None:
-            return None
-        obs, result = self.pending
+    def complete_plan(self, request: ScoringRequest, speaker_log_probs=None) -> Decision:
+        """Choose the path of `request`'s search (by the critic's log p(X | tau) when given) and answer the
+        observation that waited for it. Scores that do not fit the hypotheses raise ValueError and leave the
+        search waiting."""
+        if not self.is_current(request):
+            return Decision()  # a new instruction or episode arrived meanwhile
         ep = self.episode
-        if ep is None or ep.serial != obs.episode:
-            self.pending = None
-            return None  # a new instruction or episode arrived meanwhile
-        plan = self.planner.choose(result, speaker_log_probs)  # a ValueError leaves the search pending
-        self.pending = None
+        if ep is None or ep.serial != request.observation.episode:
+            self._scoring = None
+            return Decision()
+        plan = self.planner.choose(request.result, speaker_log_probs)
+        self._scoring = None
         ep.plan = plan
-        return self.decide(obs)
+        decision = self.decide(request.observation)
+        info = (f"beam: episode {request.observation.episode}: {len(request.result.finished)} hypotheses, "
+                f"{len(request.result.expanded)} viewpoints expanded on the map, chosen path of "
+                f"{len(plan) - 1} moves" + ("" if speaker_log_probs is not None else " (without the critic)"))
+        return Decision(decision.move, decision.waiting, decision.scoring, decision.notice, info)
 
-    def _planned_action(self, ep: _Episode, obs: Observation, greedy: int) -> int:
+    def _planned_action(self, ep: _Episode, obs: Observation, greedy: int) -> tuple[int, str | None]:
         if obs.step < len(ep.plan) and ep.plan[obs.step] == obs.viewpoint:
             if obs.step == len(ep.plan) - 1:
-                return 0  # STOP at the chosen path's end
+                return STOP, None  # at the chosen path's end
             for i, c in enumerate(obs.candidates):
                 if c.viewpoint == ep.plan[obs.step + 1]:
-                    return 1 + i
-        self.notice = (f"episode {obs.episode}: the world does not match the beam map at step {obs.step} "
-                       f"({obs.viewpoint}); deciding greedily from here")
+                    return 1 + i, None
         ep.plan = []
-        return greedy
+        return greedy, (f"episode {obs.episode}: the world does not match the beam map at step {obs.step} "
+                        f"({obs.viewpoint}); deciding greedily from here")

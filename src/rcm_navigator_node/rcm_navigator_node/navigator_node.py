@@ -16,18 +16,18 @@ from pathlib import Path
 
 import numpy as np
 from rclpy.node import Node
+from rcm_core.beam_search import BeamConfig
+from rcm_core.checkpoint import CheckpointError
+from rcm_core.errors import DataError
 from rcm_interfaces_py.codecs import MessageError, decode_observation, encode_move, encode_trajectory
 from rcm_interfaces_py.messages import CompletedTrajectory, InstructionError
 from rcm_interfaces_py.runner import declare_parameters, run_node
-from rcm_sim_node.errors import DataError
 from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
 from rcm_msgs.srv import ScoreTrajectory
 
-from .beam import BeamConfig
-from .checkpoint import CheckpointError
-from .decider import BeamPlanner, Decider
+from .decider import BeamPlanner, Decider, Decision, ScoringRequest
 
 PARAMETERS = {
     "checkpoint": ("", "navigator checkpoint; empty = the shipped default trained on the default world"),
@@ -56,7 +56,7 @@ class NavigatorNode(Node):
                                   BeamConfig(int(p["beam_size"]), float(p["speaker_weight"])))
         self.decider = Decider(p["checkpoint"] or None, p["decision_mode"], int(p["seed"]), p["device"], planner)
         self.scorer = self.create_client(ScoreTrajectory, T.SCORE_SERVICE)
-        self.scoring = None  # (future, deadline) of the critic request in flight
+        self.scoring = None  # (future, deadline, ScoringRequest) of the critic request in flight
         self.create_timer(0.1, self.check_scoring)
         self.pub_move = self.create_publisher(T.msg_class(T.MOVE), T.MOVE, T.qos(T.MOVE))
         self.pub_status = self.create_publisher(String, T.STATUS, T.qos(T.STATUS))
@@ -71,96 +71,85 @@ class NavigatorNode(Node):
 
     def on_instruction(self, msg: String) -> None:
         try:
-            move = self.decider.set_instruction(msg.data)
+            decision = self.decider.set_instruction(msg.data)
         except InstructionError as e:
             self.status(f"ignored instruction: {e}")
             return
-        unknown, total = self.decider.unknown_words
-        if total and unknown * 2 > total:
-            self.status(f"instruction: {unknown} of {total} words are not in the vocabulary")
-        if move is not None:
-            self.pub_move.publish(encode_move(move))
+        self.act(decision)
 
     def on_observation(self, msg) -> None:
         try:
             obs = decode_observation(msg, expected_dim=self.decider.feature_dim)
-            move = self.decider.decide(obs)
+            decision = self.decider.decide(obs)
         except (MessageError, ValueError) as e:
             self.status(f"ignored observation: {e}")
             return
-        self.publish(move)
-        self.request_scores()
+        self.act(decision)
 
-    def publish(self, move) -> None:
-        if self.decider.notice:
-            self.status(self.decider.notice)
-            self.decider.notice = None
-        if move is not None:
-            self.pub_move.publish(encode_move(move))
+    def act(self, decision: Decision) -> None:
+        """Publish the decision's move, report what it says, and send its scoring request (beam mode)."""
+        if decision.notice:
+            self.status(decision.notice)
+        if decision.info:
+            self.get_logger().info(decision.info)
+        if decision.move is not None:
+            self.pub_move.publish(encode_move(decision.move))
+        if decision.scoring is not None:
+            self.request_scores(decision.scoring)
 
     # ------------------------------------------------------------- beam mode: the critic re-ranks
-    def request_scores(self) -> None:
-        """Ask the critic to score the pending hypotheses, unless that request is already in flight."""
-        pending = self.decider.pending
-        if pending is None or (self.scoring is not None and self.scoring[2] is pending):
+    def request_scores(self, request: ScoringRequest) -> None:
+        """Ask the critic to score a search's hypotheses, unless that request is already in flight."""
+        if self.scoring is not None and self.scoring[2] is request:
             return
-        obs, result = pending
         if not self.scorer.service_is_ready():
             self.status(f"beam: no {T.SCORE_SERVICE} service (is the critic running?); ranking by the "
                         "navigator's log probability alone")
-            self.finish_plan(None)
+            self.finish_plan(request, None)
             return
-        request = ScoreTrajectory.Request()
-        request.trajectories = [
+        obs = request.observation
+        srv_request = ScoreTrajectory.Request()
+        srv_request.trajectories = [
             encode_trajectory(CompletedTrajectory(obs.episode, obs.instr_id, text, [obs.viewpoint], panos, acts))
-            for panos, acts, text in self.decider.scoring_request()]
-        future = self.scorer.call_async(request)
-        self.scoring = (future, time.monotonic() + float(self.p["critic_timeout_s"]), pending)
+            for panos, acts, text in request.items()]
+        future = self.scorer.call_async(srv_request)
+        self.scoring = (future, time.monotonic() + float(self.p["critic_timeout_s"]), request)
         future.add_done_callback(self.on_scores)
 
-    def superseded(self) -> bool:
-        """A new instruction or episode replaced the search the request in flight was for."""
-        if self.scoring is not None and self.decider.pending is not self.scoring[2]:
-            self.scoring = None
-            self.request_scores()
-            return True
-        return False
-
     def on_scores(self, future) -> None:
-        if self.scoring is None or self.scoring[0] is not future or self.superseded():
-            return  # answered after its deadline, or for a search that is gone
+        if self.scoring is None or self.scoring[0] is not future:
+            return  # answered after its deadline
+        request = self.scoring[2]
+        if not self.decider.is_current(request):
+            self.scoring = None  # a new instruction or episode replaced that search
+            return
         response = future.result()
         if response is None or not response.ok:
             self.status(f"beam: the critic rejected the request: {getattr(response, 'reason', 'no response')}; "
                         "ranking by the navigator's log probability alone")
-            self.finish_plan(None)
+            self.finish_plan(request, None)
             return
-        self.finish_plan(np.asarray(response.log_probs, np.float64))
+        self.finish_plan(request, np.asarray(response.log_probs, np.float64))
 
     def check_scoring(self) -> None:
-        if self.superseded():
+        if self.scoring is None:
             return
-        if self.scoring is not None and time.monotonic() > self.scoring[1]:
+        request = self.scoring[2]
+        if not self.decider.is_current(request):
+            self.scoring = None
+        elif time.monotonic() > self.scoring[1]:
             self.status(f"beam: no critic scores within {self.p['critic_timeout_s']} s; ranking by the "
                         "navigator's log probability alone")
-            self.finish_plan(None)
+            self.finish_plan(request, None)
 
-    def finish_plan(self, speaker_log_probs) -> None:
+    def finish_plan(self, request: ScoringRequest, speaker_log_probs) -> None:
         self.scoring = None
-        pending = self.decider.pending
         try:
-            move = self.decider.complete_plan(speaker_log_probs)
+            decision = self.decider.complete_plan(request, speaker_log_probs)
         except ValueError as e:  # scores that do not fit the hypotheses
             self.status(f"beam: {e}; ranking by the navigator's log probability alone")
-            speaker_log_probs = None
-            move = self.decider.complete_plan(None)
-        if pending is not None and self.decider.episode is not None and self.decider.episode.plan is not None:
-            result = pending[1]
-            self.get_logger().info(f"beam: episode {pending[0].episode}: {len(result.finished)} hypotheses, "
-                                   f"{len(result.expanded)} viewpoints expanded on the map, chosen path of "
-                                   f"{len(self.decider.episode.plan) - 1} moves"
-                                   + ("" if speaker_log_probs is not None else " (without the critic)"))
-        self.publish(move)
+            decision = self.decider.complete_plan(request, None)
+        self.act(decision)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,1 +1,1 @@
-"""R2R-format world, procedural houses, batched panoramic environment, official metrics and the simulator node."""
+"""rcm_sim_node: the simulator node and its ROS-free core (episode serving, move validation, results)."""

@@ -17,6 +17,8 @@ import time
 from pathlib import Path
 
 from rclpy.node import Node
+from rcm_core.dataset import R2RDataset
+from rcm_core.errors import DataError
 from rcm_interfaces_py.codecs import (
     MessageError,
     decode_move,
@@ -31,8 +33,6 @@ from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
 
-from .dataset import R2RDataset
-from .errors import DataError
 from .simulator import MoveRejected, Simulator
 
 PARAMETERS = {
@@ -63,7 +63,7 @@ def world_dir(preset: str, seed: int) -> Path:
     root = Path(os.environ.get("RCM_WORLD_CACHE", Path.home() / ".cache" / "rcm_nav" / "worlds"))
     out = root / f"{preset}-seed{seed}"
     if not (out / "stats.json").exists():
-        from .world.generate import PRESETS, generate
+        from rcm_world.generate import PRESETS, generate
         if preset not in PRESETS:
             raise ValueError(f"world_preset {preset!r} is not one of {sorted(PRESETS)}")
         generate(out, PRESETS[preset], seed, verbose=False)

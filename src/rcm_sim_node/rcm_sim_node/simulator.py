@@ -12,6 +12,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from rcm_core.conventions import NUM_VIEWS, STOP, input_dim
+from rcm_core.dataset import Episode, R2RDataset
+from rcm_core.env import PanoramicEnv
+from rcm_core.metrics import path_length, score_episode
 from rcm_interfaces_py.messages import (
     RESULT_METRICS,
     Candidate,
@@ -21,10 +25,6 @@ from rcm_interfaces_py.messages import (
     Observation,
     instruction_key,
 )
-
-from .dataset import Episode, R2RDataset
-from .env import STOP, PanoramicEnv
-from .metrics import path_length, score_episode
 
 
 class MoveRejected(ValueError):
@@ -136,8 +136,8 @@ class Simulator:
     # -------------------------------------------------------------- results
     def trajectory(self) -> CompletedTrajectory:
         a = self.active
-        panos = np.stack(a.panoramas) if a.panoramas else np.zeros((0, 36, self.env.dim + 128), np.float32)
-        acts = np.stack(a.actions) if a.actions else np.zeros((0, self.env.dim + 128), np.float32)
+        panos = np.stack(a.panoramas) if a.panoramas else np.zeros((0, NUM_VIEWS, input_dim(self.env.dim)), np.float32)
+        acts = np.stack(a.actions) if a.actions else np.zeros((0, input_dim(self.env.dim)), np.float32)
         return CompletedTrajectory(a.serial, a.episode.instr_id, a.episode.instruction, self.viewpoints(), panos, acts)
 
     def viewpoints(self) -> list[str]:

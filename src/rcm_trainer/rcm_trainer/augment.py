@@ -6,10 +6,11 @@ pairs to the supervised training data. Switch: `augment.enabled`.
 from __future__ import annotations
 
 import torch
-from rcm_critic_node.speaker import MatchingCritic
-from rcm_navigator_node.language import EOS, MAX_INSTRUCTION_TOKENS
-from rcm_sim_node.dataset import Episode
-from rcm_sim_node.world.generate import PathLimits, sample_paths
+from rcm_core.conventions import EVAL_CHUNK
+from rcm_core.critic import MatchingCritic
+from rcm_core.dataset import Episode
+from rcm_core.vocabulary import EOS, MAX_INSTRUCTION_TOKENS
+from rcm_world.generate import PathLimits, sample_paths
 
 from .context import Context
 from .critic_stage import teacher_trajectories
@@ -34,8 +35,8 @@ def augmented_episodes(ctx: Context, critic: MatchingCritic, stage: str = "augme
                                     float(rng.uniform(0, 6.283185307179586)), ""))
     gen = torch.Generator().manual_seed(ctx.cfg.common.seed)
     out = []
-    for i in range(0, len(episodes), 128):
-        chunk = episodes[i:i + 128]
+    for i in range(0, len(episodes), EVAL_CHUNK):
+        chunk = episodes[i:i + EVAL_CHUNK]
         ids = critic.generate(*teacher_trajectories(ctx.env, chunk, ctx.device), MAX_INSTRUCTION_TOKENS, EOS,
                               sample=cfg.sample, generator=gen)
         for e, row in zip(chunk, ids.tolist()):

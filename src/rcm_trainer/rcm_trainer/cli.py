@@ -24,9 +24,10 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
-from rcm_navigator_node.checkpoint import CheckpointError
-from rcm_sim_node.errors import DataError
-from rcm_sim_node.metrics import evaluate, format_table, parse_results
+from rcm_core.checkpoint import CheckpointError
+from rcm_core.conventions import EVAL_CHUNK
+from rcm_core.errors import DataError
+from rcm_core.metrics import evaluate, format_table, parse_results
 
 from .config import load_config
 
@@ -143,7 +144,7 @@ def _run(args: argparse.Namespace, cfg) -> int:
     elif args.command == "evaluate":
         model = ctx.load_navigator(args.checkpoint)
         if args.mode == "beam":
-            from .beam import beam_search
+            from .beam_eval import beam_search
             if args.critic is None:
                 raise ValueError("--mode beam needs --critic")
             results = beam_search(ctx, model, ctx.load_critic(args.critic), ctx.dataset.splits[args.split])
@@ -158,7 +159,7 @@ def _run(args: argparse.Namespace, cfg) -> int:
 
 def export(path: Path, kind: str, out: Path) -> int:
     """Half-precision copy for shipping (the nodes load it back into float32 modules)."""
-    from rcm_navigator_node.checkpoint import read_checkpoint
+    from rcm_core.checkpoint import read_checkpoint
     blob = read_checkpoint(path, kind)
     blob["state_dict"] = {k: v.half() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
     blob["extra"] = {**blob.get("extra", {}), "exported_from": str(path), "dtype": "float16"}
@@ -204,7 +205,7 @@ def make_plots(cfg, seed: int, base: Path, results_dir: Path) -> None:
     ctx = Context.create(cfg)
     training_curves(run, results_dir / "training_curves.png")
     model, critic = ctx.load_navigator(run / "rl_rcm.pt"), ctx.load_critic(run / "critic.pt")
-    from rcm_navigator_node.agent import NavigatorAgent
+    from rcm_core.rollout import NavigatorAgent
     agent = NavigatorAgent(model, ctx.vocab, ctx.device)
     model.eval()
     hist = {}
@@ -212,9 +213,10 @@ def make_plots(cfg, seed: int, base: Path, results_dir: Path) -> None:
         eps = ctx.dataset.splits[split]
         rewards, results = [], []
         with torch.no_grad():
-            for i in range(0, len(eps), 128):
-                ro = agent.rollout(ctx.env, eps[i:i + 128], "greedy", record_critic=True)
-                rewards.append(critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in eps[i:i + 128]]))
+            for i in range(0, len(eps), EVAL_CHUNK):
+                chunk = eps[i:i + EVAL_CHUNK]
+                ro = agent.rollout(ctx.env, chunk, "greedy", record_critic=True)
+                rewards.append(critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in chunk]))
                 results += ro.results
         _, scores = evaluate(parse_results(None, results), ctx.dataset, split)
         hist[split] = (torch.cat(rewards).cpu().numpy(), np.array([s.success > 0 for s in scores]))

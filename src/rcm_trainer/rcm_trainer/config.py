@@ -1,6 +1,6 @@
 """Configuration of the offline trainer: one dataclass per stage, defaults in one place.
 
-Defaults follow the paper (R2R_REFERENCE.md section 5) where it gives a value; iteration counts are
+Defaults follow the paper (docs/models.md) where it gives a value; iteration counts are
 sized so the whole pipeline on the default world runs on 2 CPU cores in about an hour. A YAML file
 (`config/train.yaml`, same keys) and `--set stage.key=value` on the command line override them.
 """
@@ -13,7 +13,10 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from rcm_navigator_node.beam import BeamConfig
+from rcm_core.beam_search import BeamConfig
+from rcm_core.conventions import DEFAULT_MAX_STEPS, SUCCESS_DISTANCE
+
+from rcm_core import conventions as K
 
 
 @dataclass
@@ -24,7 +27,7 @@ class CommonConfig:
     device: str = "auto"  # auto: CUDA when present, else CPU
     threads: int = 2
     batch_size: int = 64
-    max_steps: int = 10
+    max_steps: int = DEFAULT_MAX_STEPS
     min_word_count: int = 5
     glove: str = ""  # optional GloVe text file for the navigator's word embedding
     weight_decay: float = 5e-4  # L2, Adam
@@ -37,13 +40,13 @@ class CommonConfig:
 class ModelConfig:
     """Sizes of the navigator and the critic (the paper's appendix values)."""
 
-    embedding_dim: int = 300
-    hidden: int = 512  # language LSTM, trajectory LSTM, critic decoder
-    history_attention_dim: int = 256
-    text_attention_dim: int = 512
-    visual_attention_dim: int = 256
-    action_dim: int = 256
-    dropout: float = 0.5
+    embedding_dim: int = K.EMBEDDING_DIM
+    hidden: int = K.HIDDEN  # language LSTM, trajectory LSTM, critic decoder
+    history_attention_dim: int = K.HISTORY_ATTENTION_DIM
+    text_attention_dim: int = K.TEXT_ATTENTION_DIM
+    visual_attention_dim: int = K.VISUAL_ATTENTION_DIM
+    action_dim: int = K.ACTION_DIM
+    dropout: float = K.DROPOUT
 
 
 @dataclass
@@ -75,7 +78,7 @@ class RLConfig:
     lr: float = 1e-4
     gamma: float = 0.95
     delta: float = 2.0  # weight of the intrinsic reward
-    success_distance: float = 3.0  # r_T = [D(s_T) <= 3 m]
+    success_distance: float = SUCCESS_DISTANCE  # r_T = [D(s_T) <= 3 m]
     extrinsic: bool = True
     intrinsic: bool = True
     baseline: bool = True  # subtract the batch mean of A_t per step (variance reduction; documented)
@@ -97,7 +100,7 @@ class SILConfig:
 
 @dataclass
 class InferenceConfig:
-    # the navigator node's beam mode uses the same defaults (one place: rcm_navigator_node.beam)
+    # the navigator node's beam mode uses the same defaults (one place: rcm_core.beam_search)
     beam_size: int = BeamConfig.beam_size
     speaker_weight: float = BeamConfig.speaker_weight  # re-ranking: lambda log p_S + (1 - lambda) log p_F
 

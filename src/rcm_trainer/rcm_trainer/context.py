@@ -16,18 +16,17 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
-from rcm_critic_node.speaker import CriticConfig, MatchingCritic
-from rcm_navigator_node.agent import NavigatorAgent
-from rcm_navigator_node.checkpoint import load_model, save_checkpoint
-from rcm_navigator_node.language import Vocabulary, load_glove
-from rcm_navigator_node.model import Navigator, NavigatorConfig
-from rcm_sim_node.dataset import Episode, R2RDataset
-from rcm_sim_node.env import PanoramicEnv
-from rcm_sim_node.metrics import evaluate, parse_results
+from rcm_core.checkpoint import load_model, save_checkpoint
+from rcm_core.conventions import EVAL_CHUNK, SPLITS
+from rcm_core.critic import CriticConfig, MatchingCritic
+from rcm_core.dataset import Episode, R2RDataset
+from rcm_core.env import PanoramicEnv
+from rcm_core.metrics import evaluate, parse_results
+from rcm_core.model import Navigator, NavigatorConfig
+from rcm_core.rollout import NavigatorAgent
+from rcm_core.vocabulary import Vocabulary, load_glove
 
 from .config import TrainConfig
-
-SPLITS = ("train", "val_seen", "val_unseen", "test")
 
 
 def pick_device(name: str) -> torch.device:
@@ -126,8 +125,8 @@ class Context:
         model.eval()
         gen = torch.Generator().manual_seed(self.cfg.common.seed)
         with torch.no_grad():
-            for i in range(0, len(eps), 128):
-                results += agent.rollout(self.env, eps[i:i + 128], mode, generator=gen).results
+            for i in range(0, len(eps), EVAL_CHUNK):
+                results += agent.rollout(self.env, eps[i:i + EVAL_CHUNK], mode, generator=gen).results
         model.train(was_training)
         if episodes is not None:
             return {}, results

@@ -9,10 +9,11 @@ import math
 
 import numpy as np
 import torch
-from rcm_critic_node.speaker import MatchingCritic
-from rcm_navigator_node.agent import observation_tensors
-from rcm_sim_node.dataset import Episode
-from rcm_sim_node.env import STOP, PanoramicEnv
+from rcm_core.conventions import EVAL_CHUNK, STOP
+from rcm_core.critic import MatchingCritic
+from rcm_core.dataset import Episode
+from rcm_core.env import PanoramicEnv
+from rcm_core.rollout import observation_tensors
 
 from .context import Context, batches, fit
 
@@ -55,8 +56,8 @@ def critic_scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tens
 def critic_perplexity(ctx: Context, critic: MatchingCritic, episodes: list[Episode]) -> dict:
     critic.eval()
     nll, count = 0.0, 0
-    for i in range(0, len(episodes), 128):
-        chunk = episodes[i:i + 128]
+    for i in range(0, len(episodes), EVAL_CHUNK):
+        chunk = episodes[i:i + EVAL_CHUNK]
         tokens, lengths = token_batch(ctx, [e.instruction for e in chunk])
         logp = critic.token_log_probs(*teacher_trajectories(ctx.env, chunk, ctx.device), tokens, lengths)
         nll -= float(logp.sum())

@@ -17,11 +17,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from rcm_sim_node.baselines import run_random_walker
-from rcm_sim_node.metrics import evaluate, parse_results
+from rcm_core.metrics import evaluate, parse_results
+from rcm_world.baselines import run_random_walker
 
 from .augment import augmented_episodes
-from .beam import beam_search
+from .beam_eval import beam_search
 from .config import TrainConfig
 from .context import Context
 from .critic_stage import pretrain_critic

@@ -11,8 +11,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from rcm_sim_node.dataset import Episode, R2RDataset  # noqa: E402
-from rcm_sim_node.drawing import draw_episode  # noqa: E402
+from rcm_core.dataset import Episode, R2RDataset  # noqa: E402
+from rcm_world.drawing import draw_episode  # noqa: E402
 
 STAGE_ORDER = ("critic", "sl_rcm", "sl_seq2seq_aug", "sl_seq2seq", "rl_rcm", "rl_no_intrinsic", "rl_seq2seq",
                "sil_train", "sil_unseen_val", "sil_unseen_test")

@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from rcm_critic_node.speaker import MatchingCritic
-from rcm_navigator_node.agent import NavigatorAgent, Rollout
-from rcm_navigator_node.model import Navigator
-from rcm_sim_node.dataset import Episode
+from rcm_core.critic import MatchingCritic
+from rcm_core.dataset import Episode
+from rcm_core.model import Navigator
+from rcm_core.rollout import NavigatorAgent, Rollout
 
 from .context import Context, FitResult, batches, fit
 from .critic_stage import critic_scores
@@ -87,7 +87,7 @@ def train_rl(ctx: Context, model: Navigator, critic: MatchingCritic | None, stag
             loss = loss + cfg.sl_weight * sl_loss(agent, ctx, batch)
         if cfg.entropy_weight > 0:
             loss = loss - cfg.entropy_weight * (torch.stack(ro.entropy) * ro.active_mask()).sum() / len(batch)
-        info = {"train_success": float((ro.final_distance < 3.0).mean())}
+        info = {"train_success": float((ro.final_distance < cfg.success_distance).mean())}
         if r_intr is not None:
             info["r_intr"] = float(r_intr.mean())
         return loss, info

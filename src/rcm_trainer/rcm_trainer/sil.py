@@ -17,10 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from rcm_critic_node.speaker import MatchingCritic
-from rcm_navigator_node.agent import NavigatorAgent
-from rcm_navigator_node.model import Navigator
-from rcm_sim_node.dataset import Episode
+from rcm_core.critic import MatchingCritic
+from rcm_core.dataset import Episode
+from rcm_core.model import Navigator
+from rcm_core.rollout import NavigatorAgent
 
 from .context import Context, FitResult, batches, fit
 from .critic_stage import critic_scores

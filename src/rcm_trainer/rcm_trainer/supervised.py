@@ -7,9 +7,9 @@ it at every step, STOP at the goal included.
 from __future__ import annotations
 
 import torch
-from rcm_navigator_node.agent import NavigatorAgent
-from rcm_navigator_node.model import Navigator
-from rcm_sim_node.dataset import Episode
+from rcm_core.dataset import Episode
+from rcm_core.model import Navigator
+from rcm_core.rollout import NavigatorAgent
 
 from .context import Context, FitResult, batches, fit
 

@@ -1,0 +1,112 @@
+"""Starting the stack's nodes as separate processes (launch_ros is not on PyPI).
+
+Every process gets `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` and the caller's `ROS_DOMAIN_ID`, so DDS
+traffic stays on loopback and runs never see each other. Used by the demo, the integration tests
+and the benchmark.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+MODULES = {
+    "sim": "rcm_sim_node.sim_node",
+    "navigator": "rcm_navigator_node.navigator_node",
+    "critic": "rcm_critic_node.critic_node",
+    "recorder": "rcm_bringup.recorder",
+}
+
+
+def ros_env(domain_id: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def free_domain_id() -> int:
+    """A domain id for one run; distinct runs on one machine pick different ones (10..99)."""
+    return 10 + (os.getpid() * 7 + random.SystemRandom().randrange(90)) % 90
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    proc: subprocess.Popen
+    log: Path
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+        if self.alive():
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+    def output(self) -> str:
+        return self.log.read_text(errors="replace") if self.log.exists() else ""
+
+
+@dataclass
+class Stack:
+    domain_id: int
+    log_dir: Path
+    procs: dict[str, NodeProcess] = field(default_factory=dict)
+
+    def start(self, role: str, params: dict | None = None, args: list[str] | None = None,
+              name: str | None = None) -> NodeProcess:
+        name = name or role
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = self.log_dir / f"{name}.log"
+        cmd = [sys.executable, "-m", MODULES[role], *(args or [])]
+        if params:
+            cmd += ["--ros-args"] + [x for k, v in params.items() for x in ("-p", f"{k}:={_param(v)}")]
+        f = log.open("w")
+        proc = subprocess.Popen(cmd, env=ros_env(self.domain_id), stdout=f, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        self.procs[name] = NodeProcess(name, proc, log)
+        return self.procs[name]
+
+    def stop_all(self) -> None:
+        for name in ("sim", "navigator", "critic"):
+            if name in self.procs:
+                self.procs[name].stop()
+        for p in self.procs.values():
+            p.stop(signal.SIGTERM if p.name == "recorder" else signal.SIGINT)
+
+    def wait(self, name: str, timeout: float) -> int | None:
+        try:
+            return self.procs[name].proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+
+def _param(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return v if v else "''"
+    return str(v)
+
+
+def wait_for(predicate, timeout: float, period: float = 0.05) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(period)
+    return predicate()

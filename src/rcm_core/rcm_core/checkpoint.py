@@ -1,0 +1,69 @@
+"""Checkpoints of the stack's models: weights, config, vocabulary and feature dimension in one file.
+
+Loading uses `torch.load(weights_only=True)` (no unpickling of arbitrary objects) and refuses a file
+of the wrong kind, a feature dimension other than the data's, or a vocabulary other than expected,
+with a message that names the file and the mismatch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .vocabulary import Vocabulary
+
+FORMAT = "rcm-checkpoint/1"
+
+
+class CheckpointError(ValueError):
+    pass
+
+
+def save_checkpoint(path: Path, kind: str, model: torch.nn.Module, config: Any, vocab: Vocabulary,
+                    extra: dict | None = None) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = {"format": FORMAT, "kind": kind, "config": asdict(config), "vocab": list(vocab.words),
+            "feature_dim": int(config.feature_dim), "state_dict": {k: v.detach().cpu() for k, v in
+                                                                   model.state_dict().items()},
+            "extra": extra or {}}
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(blob, tmp)
+    tmp.replace(path)  # never leave a half-written checkpoint behind
+
+
+def read_checkpoint(path: Path, kind: str, feature_dim: int | None = None,
+                    vocab: Vocabulary | None = None) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for a corrupt or foreign file
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e)[:200]})") from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not an {FORMAT} file")
+    if blob.get("kind") != kind:
+        raise CheckpointError(f"{path}: holds a {blob.get('kind')!r} model, expected {kind!r}")
+    if feature_dim is not None and blob["feature_dim"] != feature_dim:
+        raise CheckpointError(f"{path}: trained on features of dimension {blob['feature_dim']}, "
+                              f"the data has {feature_dim}")
+    if vocab is not None and blob["vocab"] != vocab.words:
+        raise CheckpointError(f"{path}: its vocabulary ({len(blob['vocab'])} words) differs from the expected "
+                              f"one ({len(vocab)} words)")
+    return blob
+
+
+def load_model(path: Path, kind: str, factory: Any, config_cls: Any, feature_dim: int | None = None,
+               vocab: Vocabulary | None = None) -> tuple[torch.nn.Module, Vocabulary, dict]:
+    blob = read_checkpoint(path, kind, feature_dim, vocab)
+    cfg = config_cls(**blob["config"])
+    model = factory(cfg)
+    try:
+        model.load_state_dict(blob["state_dict"])
+    except RuntimeError as e:
+        raise CheckpointError(f"{path}: weights do not fit the config ({str(e)[:300]})") from None
+    return model, Vocabulary(blob["vocab"]), blob

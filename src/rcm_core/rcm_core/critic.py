@@ -1,0 +1,124 @@
+"""The matching critic V_beta of RCM: a speaker p_beta(X | tau), and the intrinsic reward.
+
+Trajectory encoder: the navigator's `TrajectoryCell` (history attention over each visited panorama,
+LSTM on [v_t, a_t]) gives {h_t}. Language decoder: its own 300-d embedding, LSTM 512, attention
+(dim 512) over {h_t}, then Linear -> Tanh -> Linear -> softmax over the vocabulary.
+R_intr = p_beta(X | tau) ** (1 / |X|): the geometric mean of the per-word probabilities, in [0, 1].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from . import conventions as K
+from .model import Attention, TrajectoryCell
+from .vocabulary import BOS, PAD
+
+
+@dataclass(frozen=True)
+class CriticConfig:
+    vocab_size: int
+    feature_dim: int
+    embedding_dim: int = K.EMBEDDING_DIM
+    trajectory_hidden: int = K.HIDDEN
+    history_attention_dim: int = K.HISTORY_ATTENTION_DIM
+    decoder_hidden: int = K.HIDDEN
+    attention_dim: int = K.HIDDEN
+    dropout: float = K.DROPOUT
+
+    @property
+    def input_dim(self) -> int:
+        return K.input_dim(self.feature_dim)
+
+
+class MatchingCritic(nn.Module):
+    def __init__(self, cfg: CriticConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.trajectory = TrajectoryCell(cfg.input_dim, cfg.trajectory_hidden, cfg.history_attention_dim, cfg.dropout)
+        self.embedding = nn.Embedding(cfg.vocab_size, cfg.embedding_dim, padding_idx=PAD)
+        self.decoder = nn.LSTM(cfg.embedding_dim, cfg.decoder_hidden, batch_first=True)
+        self.attention = Attention(cfg.decoder_hidden, cfg.trajectory_hidden, cfg.attention_dim)
+        self.projection = nn.Sequential(nn.Linear(cfg.decoder_hidden + cfg.trajectory_hidden, cfg.decoder_hidden),
+                                        nn.Tanh(), nn.Dropout(cfg.dropout),
+                                        nn.Linear(cfg.decoder_hidden, cfg.vocab_size))
+        self.drop = nn.Dropout(cfg.dropout)
+
+    def encode(self, panoramas: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor
+               ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """panoramas [B, T, 36, D+128], actions [B, T, D+128] (the action taken at each step),
+        steps [B] valid lengths -> ({h_t} [B, T, H], mask [B, T], final state)."""
+        b, t = panoramas.shape[:2]
+        state = self.trajectory.init_state(b, panoramas.device)
+        outs = []
+        mask = torch.arange(t, device=panoramas.device)[None, :] < steps[:, None]
+        for i in range(t):
+            _, new = self.trajectory(self.drop(panoramas[:, i]), actions[:, i], state)
+            keep = mask[:, i, None]
+            state = (torch.where(keep, new[0], state[0]), torch.where(keep, new[1], state[1]))
+            outs.append(new[0])
+        return torch.stack(outs, 1), mask, state
+
+    def token_log_probs(self, panoramas: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor,
+                        tokens: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """log p(w_i | w_<i, tau) for each target token (instruction tokens ending in <EOS>): [B, L], 0 at PAD."""
+        ctx, ctx_mask, (h, c) = self.encode(panoramas, actions, steps)
+        b, length = tokens.shape
+        inputs = torch.cat([torch.full((b, 1), BOS, dtype=tokens.dtype, device=tokens.device), tokens[:, :-1]], 1)
+        dec, _ = self.decoder(self.drop(self.embedding(inputs)), (h.unsqueeze(0), c.unsqueeze(0)))
+        logits = self._word_logits(dec, ctx, ctx_mask)
+        logp = torch.log_softmax(logits, -1).gather(2, tokens.unsqueeze(2)).squeeze(2)
+        valid = torch.arange(length, device=tokens.device)[None, :] < lengths.to(tokens.device)[:, None]
+        return logp * valid
+
+    def _word_logits(self, dec: torch.Tensor, ctx: torch.Tensor, ctx_mask: torch.Tensor) -> torch.Tensor:
+        """dec [B, L, H] decoder states -> vocabulary logits [B, L, V], attending over {h_t} (all L at once)."""
+        scores = torch.bmm(self.attention.w_q(dec), self.attention.w_x(ctx).transpose(1, 2))  # [B, L, T]
+        weights = torch.softmax(scores.masked_fill(~ctx_mask[:, None, :], float("-inf")), -1)
+        attended = torch.bmm(weights, ctx)
+        return self.projection(self.drop(torch.cat([dec, attended], 2)))
+
+    @torch.no_grad()
+    def generate(self, panoramas: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor, max_len: int,
+                 eos: int, sample: bool = False, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Speak an instruction for each trajectory (greedy or sampled): [B, <= max_len] ids ending in <EOS>."""
+        ctx, ctx_mask, (h, c) = self.encode(panoramas, actions, steps)
+        b = panoramas.shape[0]
+        word = torch.full((b, 1), BOS, dtype=torch.long, device=panoramas.device)
+        state = (h.unsqueeze(0), c.unsqueeze(0))
+        out, done = [], torch.zeros(b, dtype=torch.bool, device=panoramas.device)
+        for _ in range(max_len):
+            dec, state = self.decoder(self.embedding(word), state)
+            logits = self._word_logits(dec, ctx, ctx_mask)[:, 0]
+            logits[:, PAD] = float("-inf")
+            logits[:, BOS] = float("-inf")
+            nxt = (torch.multinomial(torch.softmax(logits, -1), 1, generator=generator) if sample
+                   else logits.argmax(-1, keepdim=True))
+            nxt = torch.where(done[:, None], torch.full_like(nxt, PAD), nxt)
+            out.append(nxt)
+            done |= nxt[:, 0] == eos
+            word = nxt
+            if done.all():
+                break
+        return torch.cat(out, 1)
+
+    def loss(self, panoramas, actions, steps, tokens, lengths) -> torch.Tensor:
+        """Teacher-forced negative log-likelihood per token (the pre-training objective)."""
+        logp = self.token_log_probs(panoramas, actions, steps, tokens, lengths)
+        return -logp.sum() / lengths.sum()
+
+    def instruction_log_prob(self, panoramas, actions, steps, tokens, lengths) -> torch.Tensor:
+        """log p(X | tau) = sum_i log p(w_i | w_<i, tau) per trajectory: [B] (beam re-ranking uses it)."""
+        return self.token_log_probs(panoramas, actions, steps, tokens, lengths).sum(1)
+
+    def intrinsic_reward(self, panoramas, actions, steps, tokens, lengths) -> torch.Tensor:
+        """R_intr = exp(mean_i log p(w_i | w_<i, tau)) per trajectory, in [0, 1]: [B]."""
+        return length_normalised(self.instruction_log_prob(panoramas, actions, steps, tokens, lengths), lengths)
+
+
+def length_normalised(log_prob: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """p(X | tau) ** (1 / |X|) from log p(X | tau) [B] and the token counts |X| [B]."""
+    return torch.exp(log_prob / lengths.to(log_prob.device).clamp(min=1))

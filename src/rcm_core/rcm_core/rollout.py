@@ -1,0 +1,117 @@
+"""Running a navigator in an environment: batched rollouts for training and evaluation, and the one
+conversion of an observation into the navigator's input tensors. Owns the feedback modes (teacher
+forcing, sampling, greedy, replay of stored actions) and what a rollout records for the losses and
+for the matching critic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .conventions import STOP
+from .env import BatchObservation, PanoramicEnv
+from .model import Navigator
+from .vocabulary import Vocabulary
+
+MODES = ("teacher", "sample", "greedy", "replay")
+
+
+def observation_tensors(obs: BatchObservation, device: torch.device
+                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The navigator's inputs from an observation, for the trainer's rollouts and the node's decider alike:
+    (panorama with view orientation [B, 36, D+128], candidates [B, K, D+128], candidate mask [B, K])."""
+    pano = torch.from_numpy(np.concatenate([obs.panorama, obs.view_orient], axis=2)).to(device)
+    return pano, torch.from_numpy(obs.cand_feat).to(device), torch.from_numpy(obs.cand_mask).to(device)
+
+
+@dataclass
+class Rollout:
+    """Per decision t (rows) and episode b (columns)."""
+
+    log_prob: list[torch.Tensor] = field(default_factory=list)  # [B] log pi(a_t | s_t) of the action taken
+    target_nll: list[torch.Tensor] = field(default_factory=list)  # [B] -log pi(a*_t | s_t) (teacher/replay target)
+    entropy: list[torch.Tensor] = field(default_factory=list)
+    active: list[np.ndarray] = field(default_factory=list)  # [B] bool: the episode was still running
+    actions: list[np.ndarray] = field(default_factory=list)
+    distance: list[np.ndarray] = field(default_factory=list)  # [B] distance to goal before each decision
+    final_distance: np.ndarray | None = None
+    critic_panoramas: list[torch.Tensor] = field(default_factory=list)  # [B, 36, D+128] per decision
+    critic_actions: list[torch.Tensor] = field(default_factory=list)  # [B, D+128] feature of the action taken
+    results: list[dict] = field(default_factory=list)
+
+    def active_mask(self) -> torch.Tensor:
+        return torch.from_numpy(np.stack(self.active)).float()  # [T, B]
+
+    def critic_inputs(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(panoramas [B, T, 36, D+128], actions [B, T, D+128], steps [B]) of the trajectories taken."""
+        steps = torch.from_numpy(np.stack(self.active).sum(0)).long()
+        return torch.stack(self.critic_panoramas, 1), torch.stack(self.critic_actions, 1), steps
+
+    def action_sequences(self) -> list[list[int]]:
+        acts, act = np.stack(self.actions), np.stack(self.active)
+        return [[int(a) for a, on in zip(acts[:, b], act[:, b]) if on] for b in range(acts.shape[1])]
+
+
+class NavigatorAgent:
+    """A navigator with its vocabulary; encodes instructions and decides, batched."""
+
+    def __init__(self, policy: Navigator, vocab: Vocabulary, device: torch.device | str = "cpu") -> None:
+        self.policy, self.vocab, self.device = policy, vocab, torch.device(device)
+
+    def encode(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        tokens, lengths = self.vocab.batch(instructions)
+        return self.policy.encode(torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
+
+    def rollout(self, env: PanoramicEnv, episodes: list, mode: str = "greedy",
+                replay: list[list[int]] | None = None, generator: torch.Generator | None = None,
+                record_critic: bool = False) -> Rollout:
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
+        obs = env.reset(episodes)
+        words, word_mask = self.encode([e.instruction for e in episodes])
+        b = len(episodes)
+        state = self.policy.init_state(b, self.device)
+        prev = torch.zeros(b, self.policy.cfg.input_dim, device=self.device)
+        out = Rollout()
+        for t in range(env.max_steps + 1):
+            active = ~obs.done
+            pano, cand, mask = observation_tensors(obs, self.device)
+            logits, state = self.policy.step(words, word_mask, pano, cand, mask, prev, state)
+            logp = torch.log_softmax(logits, 1)
+            if mode == "teacher":
+                target = torch.from_numpy(np.where(active, obs.teacher, STOP)).to(self.device)
+                if (obs.teacher[active] < 0).any():
+                    raise ValueError("teacher forcing needs episodes with goals")
+                action = target
+            elif mode == "replay":
+                seq = [r[t] if t < len(r) else STOP for r in replay]
+                target = action = torch.tensor(seq, device=self.device)
+            elif mode == "sample":
+                action = torch.multinomial(logp.exp(), 1, generator=generator).squeeze(1)
+                target = None
+            else:
+                action = logits.argmax(1)
+                target = None
+            taken = logp.gather(1, action[:, None]).squeeze(1)
+            out.log_prob.append(taken)
+            if target is not None:
+                out.target_nll.append(-logp.gather(1, target[:, None]).squeeze(1))
+            probs = logp.exp()
+            out.entropy.append(-(probs * logp.masked_fill(~mask, 0)).sum(1))
+            out.active.append(active)
+            act_np = action.detach().cpu().numpy()
+            out.actions.append(act_np)
+            out.distance.append(obs.distance.copy())
+            prev = cand[torch.arange(b), action]  # a_{t-1} for the next step: the chosen candidate (zeros for STOP)
+            if record_critic:
+                out.critic_panoramas.append(pano.detach())
+                out.critic_actions.append(prev.detach())
+            obs = env.step(np.where(active, act_np, STOP))
+            if env.all_done:
+                break
+        out.final_distance = obs.distance.copy()
+        out.results = env.results()
+        return out

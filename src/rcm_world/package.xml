@@ -1,0 +1,19 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>rcm_world</name>
+  <version>0.1.0</version>
+  <description>Procedural R2R-format world generator, its grounding and appearance measures, scene drawings and the reference agents</description>
+  <maintainer email="rcm-nav@example.org">RCM navigation stack developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rcm_core</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

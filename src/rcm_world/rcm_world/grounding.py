@@ -1,0 +1,195 @@
+"""How much an instruction tells its path apart from the other plausible paths from the same start.
+
+A start alone must not give the path away, and the instruction must: from a start several plausible
+paths exist and only the words tell them apart. This module measures both halves with a listener
+that shares the world's vocabulary (the lexicon) with the instruction writer, but none of its
+templates or its choice of events:
+
+- *plausible paths*: from the episode's start, the shortest paths to every viewpoint that the path
+  sampler could have chosen (4-7 edges, 5-20 m);
+- *what a path shows*: the words for what a walker perceives along it (the region names of the
+  rooms it crosses, the names and attributes of objects within reach of its viewpoints, the turn
+  directions it takes from the start heading, stairs);
+- *the listener*: picks the plausible path whose words overlap the instruction's most (Jaccard over
+  word sets, restricted to words that name something perceivable). Ties share the credit.
+
+Reported: alternatives per start, the listener's top-1 accuracy, how often its pick ends within 3 m
+of the true goal (the R2R success radius), chance for both, and a control that gives the listener
+an instruction of another path from a different start in the same house (which should score near
+chance). Pure python + numpy; no ROS.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from rcm_core.conventions import SUCCESS_DISTANCE  # a pick this close to the goal would count as success
+from rcm_core.geometry import direction
+from rcm_core.graph import NavGraph
+
+from . import lexicon as lx
+from .instructions import LANDMARK_RADIUS, turn_word
+from .layout import House
+
+if TYPE_CHECKING:
+    from .generate import PathLimits, WorldPreset
+
+
+
+def tokens(text: str) -> list[str]:
+    """Lower-case word tokens (hyphens and apostrophes kept), the tokenisation of the world's stats."""
+    return [w for w in "".join(c.lower() if c.isalnum() or c in "-'" else " " for c in text).split() if w]
+
+
+def _grounded_vocabulary() -> frozenset[str]:
+    """Words that name something a walker can perceive: regions, objects, attributes, turns, stairs."""
+    words: set[str] = set()
+    for names in lx.REGIONS.values():
+        words.update(w for n in names for w in tokens(n))
+    for c in lx.CATEGORIES:
+        words.update(w for n in c.synonyms for w in tokens(n))
+    for group in (lx.COLOURS, lx.MATERIALS, lx.SIZES, lx.STYLES):
+        words.update(group)
+    words.update(("left", "right", "around", "u-turn", "back", "up", "down"))
+    return frozenset(words - {"room", "area", "the", "of"})  # generic parts of region names
+
+
+GROUNDED = _grounded_vocabulary()
+AROUND_WORDS = frozenset(("around", "u-turn", "back"))
+
+
+class PathDescriber:
+    """The perceivable words of a house's viewpoints, computed once per house."""
+
+    def __init__(self, house: House) -> None:
+        self.house = house
+        self.view_words: list[frozenset[str]] = [self._viewpoint_words(i) for i in range(len(house.viewpoints))]
+        # graph index -> house viewpoint index: the graph keeps the included viewpoints, in order
+        self.to_house = [v.idx for v in house.viewpoints if v.included]
+
+    def _viewpoint_words(self, idx: int) -> frozenset[str]:
+        h = self.house
+        v = h.viewpoints[idx]
+        rooms = h.vp_rooms(v)
+        words: set[str] = set()
+        for r in rooms:
+            words.update(w for n in lx.REGIONS[h.rooms[r].region] for w in tokens(n))
+        if v.stair:
+            words.update(lx.STAIRS_WORDS)
+        for o in h.objects:
+            if o.room in rooms and np.linalg.norm(o.position[:2] - v.position[:2]) < LANDMARK_RADIUS:
+                words.update(w for n in lx.CATEGORIES[o.category].synonyms for w in tokens(n))
+                words.update((o.colour, o.material, o.size, o.style))
+        return frozenset(words & GROUNDED)
+
+    def words(self, path: list[int], start_heading: float) -> frozenset[str]:
+        """What a walker perceives along `path` (house viewpoint indices), starting at `start_heading`."""
+        vps = self.house.viewpoints
+        out: set[str] = set()
+        for i in path:
+            out |= self.view_words[i]
+        headings = [start_heading] + [direction(vps[a].position, vps[b].position)[0] for a, b in zip(path, path[1:])]
+        for a, b in zip(headings, headings[1:]):
+            tw = turn_word(b - a)
+            out |= AROUND_WORDS if tw == "around" else {tw} if tw in ("left", "right") else set()
+        for a, b in zip(path, path[1:]):
+            dz = vps[b].position[2] - vps[a].position[2]
+            if abs(dz) > 0.5:
+                out.add("up" if dz > 0 else "down")
+        return frozenset(out)
+
+
+def plausible_paths(graph: NavGraph, start: int, limits: PathLimits | WorldPreset) -> dict[int, list[int]]:
+    """Goal -> shortest path (graph indices) for every goal the path sampler could pair with `start`."""
+    dist = graph.distances[start]
+    paths = {int(g): graph.shortest_path(start, int(g))
+             for g in np.flatnonzero((dist >= limits.min_length) & (dist <= limits.max_length))}
+    return {g: p for g, p in paths.items() if limits.min_edges <= len(p) - 1 <= limits.max_edges}
+
+
+def _jaccard(a: frozenset[str], b: frozenset[str]) -> float:
+    return len(a & b) / len(a | b) if a or b else 0.0
+
+
+@dataclass
+class GroundingTally:
+    """Running sums over instructions; `summary()` gives the reported figures in percent."""
+
+    n: int = 0
+    n_control: int = 0
+    alternatives: list[int] = field(default_factory=list)
+    top1: float = 0.0
+    within: float = 0.0
+    chance_top1: float = 0.0
+    chance_within: float = 0.0
+    control_top1: float = 0.0
+    control_within: float = 0.0
+
+    def summary(self) -> dict:
+        pct, cpct = 100.0 / max(self.n, 1), 100.0 / max(self.n_control, 1)
+        return {"instructions": self.n, "control_instructions": self.n_control,
+                "alternatives_per_start_median": float(np.median(self.alternatives or [0])),
+                "alternatives_per_start_min": int(min(self.alternatives or [0])),
+                "top1_pct": self.top1 * pct, "goal_within_3m_pct": self.within * pct,
+                "chance_top1_pct": self.chance_top1 * pct, "chance_within_3m_pct": self.chance_within * pct,
+                "control_top1_pct": self.control_top1 * cpct, "control_within_3m_pct": self.control_within * cpct}
+
+
+def _pick(instruction: frozenset[str], described: list[frozenset[str]]) -> np.ndarray:
+    """Share of the listener's credit each alternative gets (ties split it)."""
+    scores = np.array([_jaccard(instruction, d) for d in described])
+    best = scores >= scores.max() - 1e-12
+    return best / best.sum()
+
+
+def measure(houses: list[House], graphs: list[NavGraph], episodes: list[tuple[int, list[int], float, list[str]]],
+            limits: PathLimits | WorldPreset, control_rng: np.random.Generator) -> dict:
+    """Grounding figures over `episodes` = (house index, path as graph indices, start heading, instructions).
+
+    Graph indices are mapped to house viewpoint indices by `PathDescriber.to_house`.
+    """
+    tally = GroundingTally()
+    describers: dict[int, PathDescriber] = {}
+    by_house: dict[int, list[int]] = {}
+    for k, (h, *_rest) in enumerate(episodes):
+        by_house.setdefault(h, []).append(k)
+    for h, path, heading, instructions in episodes:
+        house, graph = houses[h], graphs[h]
+        if h not in describers:
+            describers[h] = PathDescriber(house)
+        describer = describers[h]
+        paths = plausible_paths(graph, path[0], limits)
+        paths.setdefault(path[-1], list(path))
+        goals = list(paths)
+        described = [describer.words([describer.to_house[i] for i in p], heading) for p in paths.values()]
+        near = graph.distances[path[-1], goals] < SUCCESS_DISTANCE
+        truth = np.array([g == path[-1] for g in goals])
+        others = [k for k in by_house[h] if episodes[k][1][0] != path[0]]
+        tally.alternatives.append(len(goals))
+        for text in instructions:
+            credit = _pick(frozenset(tokens(text)) & GROUNDED, described)
+            tally.n += 1
+            tally.top1 += float(credit @ truth)
+            tally.within += float(credit @ near)
+            tally.chance_top1 += 1.0 / len(goals)
+            tally.chance_within += float(near.mean())
+            if others:  # control: an instruction written for a path from another start
+                foreign = episodes[others[int(control_rng.integers(len(others)))]][3]
+                text = foreign[int(control_rng.integers(len(foreign)))]
+                credit = _pick(frozenset(tokens(text)) & GROUNDED, described)
+                tally.n_control += 1
+                tally.control_top1 += float(credit @ truth)
+                tally.control_within += float(credit @ near)
+    return tally.summary()
+
+
+def format_grounding(g: dict) -> str:
+    return (f"instruction grounding ({g['instructions']} instructions): "
+            f"median {g['alternatives_per_start_median']:.0f} "
+            f"plausible paths per start; a word-overlap listener picks the true path {g['top1_pct']:.1f} % "
+            f"(chance {g['chance_top1_pct']:.1f} %, another path's instruction {g['control_top1_pct']:.1f} %) "
+            f"and ends within {SUCCESS_DISTANCE:.0f} m of the goal {g['goal_within_3m_pct']:.1f} % "
+            f"(chance {g['chance_within_3m_pct']:.1f} %, other instruction {g['control_within_3m_pct']:.1f} %)")
+
