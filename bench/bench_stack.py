@@ -83,7 +83,7 @@ def bench_dim(dim: int, episodes: int, work: Path) -> dict:
         decider.set_instruction(instruction)
         while obs is not None:
             t = time.perf_counter()
-            move = decider.decide(obs)
+            move = decider.decide(obs).move
             times.append(time.perf_counter() - t)
             obs = sim.apply(move)
         sim.finish("stopped")

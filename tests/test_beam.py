@@ -14,7 +14,7 @@ from conftest import small_config
 from rcm_core.beam_search import BeamConfig
 from rcm_core.dataset import R2RDataset
 from rcm_critic_node.scorer import TrajectoryScorer
-from rcm_navigator_node.decider import BeamPlanner, Decider
+from rcm_navigator_node.decider import WAIT_CRITIC, WAIT_INSTRUCTION, BeamPlanner, Decider, Decision
 from rcm_sim_node.simulator import Simulator
 
 
@@ -34,18 +34,24 @@ def test_score_batch_equals_intrinsic_reward_per_trajectory(tiny_models: dict) -
         assert lp == pytest.approx(n * math.log(s), rel=1e-5)
 
 
-def _walk(sim: Simulator, decider: Decider, scorer: TrajectoryScorer | None) -> list[str]:
+def _walk(sim: Simulator, decider: Decider, scorer: TrajectoryScorer | None) -> tuple[list[str], list[str]]:
+    """Walk one beam-mode episode; returns the viewpoints and the notices the decisions carried."""
     instruction, obs = sim.start_next()
-    decider.set_instruction(instruction)
-    assert decider.decide(obs) is None and decider.pending is not None  # waits for the critic
-    assert decider.decide(obs) is None  # a re-sent first observation does not search again
+    assert decider.set_instruction(instruction).move is None
+    first = decider.decide(obs)
+    assert first.move is None and first.waiting == WAIT_CRITIC and first.scoring is not None  # waits for the critic
+    again = decider.decide(obs)  # a re-sent first observation does not search again
+    assert again.move is None and again.scoring is first.scoring
     speaker = None
     if scorer is not None:
-        speaker = np.array(scorer.score_batch(decider.scoring_request())[1])
-    move = decider.complete_plan(speaker)
-    while (obs := sim.apply(move)) is not None:
-        move = decider.decide(obs)
-    return sim.viewpoints()
+        speaker = np.array(scorer.score_batch(first.scoring.items())[1])
+    decision = decider.complete_plan(first.scoring, speaker)
+    assert decision.info and "hypotheses" in decision.info
+    notices = []
+    while (obs := sim.apply(decision.move)) is not None:
+        decision = decider.decide(obs)
+        notices += [decision.notice] if decision.notice else []
+    return sim.viewpoints(), notices
 
 
 def test_beam_mode_walks_the_path_the_trainer_chooses(tiny_world: Path, tiny_models: dict, tmp_path: Path) -> None:
@@ -60,11 +66,11 @@ def test_beam_mode_walks_the_path_the_trainer_chooses(tiny_world: Path, tiny_mod
     decider = Decider(tiny_models["navigator"], "beam", planner=BeamPlanner(tiny_world, "val_unseen"))
     scorer = TrajectoryScorer(tiny_models["critic"])
     for ep, want in zip(eps, offline):
-        walked = _walk(sim, decider, scorer)
+        walked, notices = _walk(sim, decider, scorer)
         assert walked == want["chosen_path"], ep.instr_id
         # the row's honest path walks every expanded viewpoint too: never shorter than the chosen path
         assert len(want["trajectory"]) >= len(walked)
-        assert decider.notice is None
+        assert notices == []
 
 
 def test_beam_mode_follows_its_plan_and_falls_back_to_greedy_when_the_map_is_wrong(tiny_world: Path,
@@ -73,27 +79,41 @@ def test_beam_mode_follows_its_plan_and_falls_back_to_greedy_when_the_map_is_wro
     decider = Decider(tiny_models["navigator"], "beam", planner=BeamPlanner(tiny_world, "val_unseen"))
     instruction, obs = sim.start_next()
     decider.set_instruction(instruction)
-    assert decider.decide(obs) is None
+    request = decider.decide(obs).scoring
     with pytest.raises(ValueError, match="critic scores for"):
-        decider.complete_plan(np.zeros(len(decider.scoring_request()) + 1))  # scores for other hypotheses
-    assert decider.pending is not None  # still waiting
-    decider.complete_plan(None)  # no critic: the follower's own ranking
+        decider.complete_plan(request, np.zeros(len(request.items()) + 1))  # scores for other hypotheses
+    assert decider.is_current(request)  # still waiting
+    assert decider.complete_plan(request, None).move is not None  # no critic: the follower's own ranking
+    assert not decider.is_current(request)
+    assert decider.complete_plan(request, None) == Decision()  # answered once only
     target = obs.candidates[-1].viewpoint
     ep = decider.episode
 
-    def again(plan: list[str]):
+    def again(plan: list[str]) -> Decision:
         ep.step, ep.last_move, ep.plan = 0, None, plan
         return decider.decide(obs)
 
-    assert again([obs.viewpoint, target]).action == len(obs.candidates)  # the planned neighbour
-    assert again([obs.viewpoint]).action == 0  # the plan ends here: STOP
-    assert decider.notice is None
+    planned = again([obs.viewpoint, target])
+    assert planned.move.action == len(obs.candidates) and planned.notice is None  # the planned neighbour
+    assert again([obs.viewpoint]).move.action == 0  # the plan ends here: STOP
     # the world differs from the map: the planned neighbour is missing from the observation
     obs.candidates = obs.candidates[:-1]
-    move = again([obs.viewpoint, target])
-    assert 0 <= move.action <= len(obs.candidates)
-    assert decider.notice and "does not match the beam map" in decider.notice
+    fallback = again([obs.viewpoint, target])
+    assert 0 <= fallback.move.action <= len(obs.candidates)
+    assert fallback.notice and "does not match the beam map" in fallback.notice
     assert ep.plan == []  # greedy from here on
+
+
+def test_a_new_instruction_supersedes_a_pending_search(tiny_world: Path, tiny_models: dict) -> None:
+    sim = Simulator(R2RDataset(tiny_world, ("val_unseen",)), "val_unseen")
+    decider = Decider(tiny_models["navigator"], "beam", planner=BeamPlanner(tiny_world, "val_unseen"))
+    instruction, obs = sim.start_next()
+    decider.set_instruction(instruction)
+    request = decider.decide(obs).scoring
+    assert decider.set_instruction("walk to the kitchen and stop").waiting is None
+    assert not decider.is_current(request)
+    assert decider.complete_plan(request, None) == Decision()  # a late answer for the old search is dropped
+    assert decider.decide(obs).waiting == WAIT_INSTRUCTION  # the observation names the old instruction
 
 
 def test_beam_mode_needs_a_map_and_a_matching_one(tiny_world: Path, tiny_models: dict, hand_dir: Path) -> None:
@@ -103,3 +123,31 @@ def test_beam_mode_needs_a_map_and_a_matching_one(tiny_world: Path, tiny_models:
         BeamPlanner(tiny_world, "val_unseen", cfg=BeamConfig(beam_size=0))
     with pytest.raises(ValueError, match="dimension"):
         Decider(tiny_models["navigator"], "beam", planner=BeamPlanner(hand_dir, "val_seen"))
+
+
+def test_greedy_decider_waits_for_its_instruction_and_walks_the_rollouts_path(tiny_world: Path,
+                                                                              tiny_models: dict) -> None:
+    """The decider (node core) and the trainer's greedy rollout build the navigator's inputs with the
+    same function, so one episode decided observation by observation takes the rollout's actions."""
+    from rcm_core.env import PanoramicEnv
+    from rcm_core.rollout import NavigatorAgent
+
+    dataset = R2RDataset(tiny_world, ("val_unseen",))
+    sim = Simulator(dataset, "val_unseen")
+    decider = Decider(tiny_models["navigator"])
+    agent = NavigatorAgent(decider.model, decider.vocab)
+    for ep in dataset.splits["val_unseen"][:4]:
+        instruction, obs = sim.start_next()
+        early = decider.decide(obs)  # the observation arrives before its instruction
+        assert early.move is None and early.waiting == WAIT_INSTRUCTION
+        decision = decider.set_instruction(instruction)  # answers the waiting observation
+        moves = []
+        while decision.move is not None:
+            moves.append(decision.move.action)
+            obs = sim.apply(decision.move)
+            if obs is None:
+                break
+            decision = decider.decide(obs)
+        with torch.no_grad():
+            want = agent.rollout(PanoramicEnv(dataset), [ep], "greedy").action_sequences()[0]
+        assert moves == want, ep.instr_id

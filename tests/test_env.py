@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import hand_feature, vid
+from rcm_core.conventions import STOP
 from rcm_core.dataset import R2RDataset
-from rcm_core.env import STOP, PanoramicEnv
+from rcm_core.env import BatchObservation, PanoramicEnv
 from rcm_core.geometry import closest_view, orientation_feature, view_orientation
 
 
@@ -149,3 +150,23 @@ def test_random_heading_walks_forward_and_baselines_cli(tiny_world: Path, tmp_pa
     assert set(table) == {"random walker", "random heading (R2R protocol)", "shortest-path oracle"}
     assert table["shortest-path oracle"]["success"] == 1.0
     assert table["random walker"]["success"] < 1.0 and table["random walker"]["episodes"] == len(eps)
+
+
+def test_single_observation_builds_what_the_environment_builds(tiny_world: Path) -> None:
+    """The navigator node's one-agent observation and the environment's batch go through the same
+    candidate stacking and view orientation, so the navigator sees identical inputs."""
+    env = PanoramicEnv(R2RDataset(tiny_world, ("val_unseen",)))
+    eps = env.dataset.splits["val_unseen"][:3]
+    obs = env.reset(eps)
+    for _ in range(3):
+        for i in range(len(eps)):
+            n = int(obs.cand_mask[i].sum()) - 1
+            one = BatchObservation.single(obs.panorama[i], float(obs.heading[i]), float(obs.elevation[i]),
+                                          list(obs.cand_feat[i, 1:n + 1]), obs.cand_viewpoint[i], obs.viewpoint[i])
+            np.testing.assert_array_equal(one.cand_feat[0], obs.cand_feat[i, :n + 1])
+            assert one.cand_mask[0].all() and one.cand_mask.shape == (1, n + 1)
+            np.testing.assert_array_equal(one.view_orient[0], obs.view_orient[i])
+            np.testing.assert_array_equal(one.panorama[0], obs.panorama[i])
+        obs = env.step(np.where(obs.cand_mask.sum(1) > 1, 1, STOP))
+    empty = BatchObservation.single(obs.panorama[0], 0.0, 0.0, [], [])
+    assert empty.cand_feat.shape == (1, 1, obs.cand_feat.shape[2]) and not empty.cand_feat.any()

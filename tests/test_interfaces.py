@@ -179,10 +179,10 @@ def test_parameter_files_match_the_declared_defaults() -> None:
     from rcm_critic_node.critic_node import PARAMETERS as CRITIC
     from rcm_navigator_node.navigator_node import PARAMETERS as NAVIGATOR
     from rcm_sim_node.sim_node import PARAMETERS as SIM
-    root = Path(__file__).resolve().parents[1] / "src"
-    for path, node, params in ((root / "rcm_sim_node/config/sim.yaml", "rcm_sim", SIM),
-                               (root / "rcm_navigator_node/config/navigator.yaml", "rcm_navigator", NAVIGATOR),
-                               (root / "rcm_critic_node/config/critic.yaml", "rcm_critic", CRITIC)):
+    config = Path(__file__).resolve().parents[1] / "src" / "rcm_bringup" / "config"
+    for path, node, params in ((config / "sim.yaml", "rcm_sim", SIM),
+                               (config / "navigator.yaml", "rcm_navigator", NAVIGATOR),
+                               (config / "critic.yaml", "rcm_critic", CRITIC)):
         values = yaml.safe_load(path.read_text())[node]["ros__parameters"]
         assert values == {k: v for k, (v, _) in params.items()}, path
         assert all(text for _, text in params.values())  # every parameter has a description

@@ -13,12 +13,14 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 EXECUTABLES = {
+    "rcm_core": {"rcm_eval"},
     "rcm_interfaces_py": set(),
     "rcm_msgs": set(),
-    "rcm_sim_node": {"rcm_world", "rcm_eval", "rcm_baselines", "rcm_sim_node", "rcm_record", "rcm_replay",
-                     "rcm_demo", "rcm_say"},
+    "rcm_world": {"rcm_world", "rcm_baselines"},
+    "rcm_sim_node": {"rcm_sim_node"},
     "rcm_navigator_node": {"rcm_navigator_node"},
     "rcm_critic_node": {"rcm_critic_node"},
+    "rcm_bringup": {"rcm_demo", "rcm_record", "rcm_replay", "rcm_say"},
     "rcm_trainer": {"rcm_train"},
 }
 
@@ -39,6 +41,9 @@ def _check_prefix(prefix: Path) -> None:
         pfx, share = found[pkg]
         assert Path(pfx).resolve() == prefix.resolve(), pkg
         assert (Path(share) / "package.xml").is_file()
+        if pkg == "rcm_bringup":  # the nodes' default parameter files
+            assert {f.name for f in (Path(share) / "config").iterdir()} == {"sim.yaml", "navigator.yaml",
+                                                                             "critic.yaml"}
         lib = prefix / "lib" / pkg
         present = {f.name for f in lib.iterdir() if f.is_file() and os.access(f, os.X_OK)} if lib.is_dir() else set()
         assert present == exes, pkg

@@ -174,7 +174,7 @@ class Writer:
                 return f"{p(lx.KEEP_GOING)} and {p(lx.SEE)} {self.obj(e.obj)}{side}"
             return f"{p(lx.PASS)} {self.obj(e.obj)}{side}"
         if e.kind == "stop":
-            stop = p(lx.STOP)
+            stop = p(lx.STOP_VERBS)
             if e.detail == "door":
                 if stop == lx.STOP_SENTENCE:  # it cannot take "in the doorway of ..." after it
                     return f"the {p(lx.DOOR)} of {self.room(e.room)} is your destination"

@@ -224,7 +224,7 @@ ENTER = ("enter", "go into", "walk into", "step into", "head into", "come into",
 EXIT = ("exit", "leave", "walk out of", "go out of", "step out of", "get out of")
 THROUGH = ("through", "across", "past")
 STOP_SENTENCE = "that is your destination"  # a stop phrase that is a clause of its own, not a verb
-STOP = ("stop", "wait", "halt", "stand", "pause", "come to a stop", "remain", "stay", "finish", "end up",
+STOP_VERBS = ("stop", "wait", "halt", "stand", "pause", "come to a stop", "remain", "stay", "finish", "end up",
         "you are done", "stand still", STOP_SENTENCE)
 STOP_NEAR = ("next to", "beside", "near", "in front of", "by", "close to", "right by", "just past")
 TURN_WORD = ("turn", "make a", "take a", "bear", "veer", "swing")
