@@ -124,11 +124,11 @@ def test_navigator_masks_padding_and_both_variants_run() -> None:
     for cross in (True, False):
         torch.manual_seed(0)
         nav = Navigator(NavigatorConfig(9, 4, 8, 16, 16, 8, 8, 8, 8, 0.0, cross_modal=cross)).eval()
-        words, wmask = nav.encode(torch.tensor([[4, 5, EOS]]), torch.tensor([3]))
+        instruction = nav.encode(torch.tensor([[4, 5, EOS]]), torch.tensor([3]))
         state = nav.init_state(1, torch.device("cpu"))
         cand = torch.randn(1, 4, 132)
         mask = torch.tensor([[True, True, True, False]])
-        logits, _ = nav.step(words, wmask, torch.randn(1, 36, 132), cand, mask, torch.zeros(1, 132), state)
+        logits, _ = nav.step(instruction, torch.randn(1, 36, 132), cand, mask, torch.zeros(1, 132), state)
         assert logits.shape == (1, 4) and torch.isinf(logits[0, 3]) and torch.isfinite(logits[0, :3]).all()
     assert not hasattr(nav, "visual_attention") or nav.visual_attention is None
 

@@ -19,7 +19,7 @@ import torch
 from .conventions import STOP
 from .dataset import Episode
 from .env import EpisodeState, PanoramicEnv
-from .model import Navigator
+from .model import EncodedInstruction, Navigator
 from .rollout import observation_tensors
 
 
@@ -73,9 +73,9 @@ def rerank(follower: np.ndarray, speaker: np.ndarray | None, speaker_weight: flo
 
 
 @torch.no_grad()
-def beam_search(model: Navigator, env: PanoramicEnv, episode: Episode, words: torch.Tensor, wmask: torch.Tensor,
+def beam_search(model: Navigator, env: PanoramicEnv, episode: Episode, instruction: EncodedInstruction,
                 beam_size: int, device: torch.device) -> BeamSearchResult:
-    """Search from `episode.start`; `words, wmask` is the encoded instruction (batch 1). Uses env.states."""
+    """Search from `episode.start`; `instruction` is the encoded instruction (batch 1). Uses env.states."""
     g = env.dataset.graph(episode.scan)
     start = g.index[episode.start]
     live = [Hypothesis(start, episode.heading, 0.0, model.init_state(1, device),
@@ -95,7 +95,7 @@ def beam_search(model: Navigator, env: PanoramicEnv, episode: Episode, words: to
         n = len(live)
         state = (torch.cat([h.state[0] for h in live]), torch.cat([h.state[1] for h in live]))
         prev = torch.cat([h.prev for h in live])
-        logits, new_state = model.step(words.expand(n, -1, -1), wmask.expand(n, -1), pano, cand, mask, prev, state)
+        logits, new_state = model.step(instruction.expand(n), pano, cand, mask, prev, state)
         logp = torch.log_softmax(logits, 1).cpu().numpy()
         if t == env.max_steps:  # the step limit: only STOP remains
             logp[:, 1:] = -np.inf

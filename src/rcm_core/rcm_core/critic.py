@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from . import conventions as K
-from .model import Attention, TrajectoryCell
+from .model import Attention, Dropout, TrajectoryCell, compute_dtype
 from .vocabulary import BOS, PAD
 
 
@@ -43,24 +43,21 @@ class MatchingCritic(nn.Module):
         self.decoder = nn.LSTM(cfg.embedding_dim, cfg.decoder_hidden, batch_first=True)
         self.attention = Attention(cfg.decoder_hidden, cfg.trajectory_hidden, cfg.attention_dim)
         self.projection = nn.Sequential(nn.Linear(cfg.decoder_hidden + cfg.trajectory_hidden, cfg.decoder_hidden),
-                                        nn.Tanh(), nn.Dropout(cfg.dropout),
+                                        nn.Tanh(), Dropout(cfg.dropout),
                                         nn.Linear(cfg.decoder_hidden, cfg.vocab_size))
-        self.drop = nn.Dropout(cfg.dropout)
+        self.drop = Dropout(cfg.dropout)
 
     def encode(self, panoramas: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor
                ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """panoramas [B, T, 36, D+128], actions [B, T, D+128] (the action taken at each step),
         steps [B] valid lengths -> ({h_t} [B, T, H], mask [B, T], final state)."""
         b, t = panoramas.shape[:2]
-        state = self.trajectory.init_state(b, panoramas.device)
-        outs = []
-        mask = torch.arange(t, device=panoramas.device)[None, :] < steps[:, None]
-        for i in range(t):
-            _, new = self.trajectory(self.drop(panoramas[:, i]), actions[:, i], state)
-            keep = mask[:, i, None]
-            state = (torch.where(keep, new[0], state[0]), torch.where(keep, new[1], state[1]))
-            outs.append(new[0])
-        return torch.stack(outs, 1), mask, state
+        mask = torch.arange(t, device=panoramas.device)[None, :] < steps.to(panoramas.device)[:, None]
+        panoramas = self.drop(panoramas.to(compute_dtype(panoramas)))  # cast once, not per use
+        # h_t = LSTM([v_t, a_t], h_{t-1}): the action taken at each step is the cell's action input
+        _, hs, state = self.trajectory.sequence(panoramas, actions, self.trajectory.init_state(b, panoramas.device),
+                                                active=mask)
+        return hs, mask, state
 
     def token_log_probs(self, panoramas: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor,
                         tokens: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -69,17 +66,17 @@ class MatchingCritic(nn.Module):
         b, length = tokens.shape
         inputs = torch.cat([torch.full((b, 1), BOS, dtype=tokens.dtype, device=tokens.device), tokens[:, :-1]], 1)
         dec, _ = self.decoder(self.drop(self.embedding(inputs)), (h.unsqueeze(0), c.unsqueeze(0)))
-        logits = self._word_logits(dec, ctx, ctx_mask)
+        logits = self._word_logits(dec, ctx, ctx_mask).float()
         logp = torch.log_softmax(logits, -1).gather(2, tokens.unsqueeze(2)).squeeze(2)
         valid = torch.arange(length, device=tokens.device)[None, :] < lengths.to(tokens.device)[:, None]
         return logp * valid
 
     def _word_logits(self, dec: torch.Tensor, ctx: torch.Tensor, ctx_mask: torch.Tensor) -> torch.Tensor:
         """dec [B, L, H] decoder states -> vocabulary logits [B, L, V], attending over {h_t} (all L at once)."""
-        scores = torch.bmm(self.attention.w_q(dec), self.attention.w_x(ctx).transpose(1, 2))  # [B, L, T]
+        scores = torch.bmm(self.attention.w_q(dec), self.attention.w_x(ctx).transpose(1, 2)).float()  # [B, L, T]
         weights = torch.softmax(scores.masked_fill(~ctx_mask[:, None, :], float("-inf")), -1)
-        attended = torch.bmm(weights, ctx)
-        return self.projection(self.drop(torch.cat([dec, attended], 2)))
+        attended = torch.bmm(weights.to(ctx.dtype), ctx)
+        return self.projection(self.drop(torch.cat([dec.to(attended.dtype), attended], 2)))
 
     @torch.no_grad()
     def generate(self, panoramas: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor, max_len: int,
@@ -92,7 +89,7 @@ class MatchingCritic(nn.Module):
         out, done = [], torch.zeros(b, dtype=torch.bool, device=panoramas.device)
         for _ in range(max_len):
             dec, state = self.decoder(self.embedding(word), state)
-            logits = self._word_logits(dec, ctx, ctx_mask)[:, 0]
+            logits = self._word_logits(dec, ctx, ctx_mask)[:, 0].float()
             logits[:, PAD] = float("-inf")
             logits[:, BOS] = float("-inf")
             nxt = (torch.multinomial(torch.softmax(logits, -1), 1, generator=generator) if sample

@@ -16,15 +16,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .conventions import DEFAULT_MAX_STEPS, NUM_VIEWS, ORIENT_DIM, STOP, input_dim
+from .conventions import DEFAULT_MAX_STEPS, STOP, input_dim
 from .dataset import Episode, R2RDataset
-from .geometry import closest_view, direction, orientation_feature, view_orientation
+from .geometry import VIEW_ELEVATIONS, VIEW_HEADINGS, closest_view, direction, orientation_feature, view_orientation
 
 
 @dataclass(frozen=True)
 class Candidates:
     """Navigable neighbours of one viewpoint, computed once."""
 
+    row: int  # this viewpoint's row in the dataset's feature table
     nodes: np.ndarray  # [n] neighbour node indices
     view_index: np.ndarray  # [n] closest of the 36 views
     heading: np.ndarray  # [n] absolute heading of the direction
@@ -75,13 +76,14 @@ class BatchObservation:
 def stack_candidates(neighbours: list[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
     """Per batch item its [n_i, D + 128] neighbour features -> candidates [B, K, D + 128] with STOP
     (all zeros) at index 0 and the neighbours at 1..n_i, and the mask [B, K] (padding False)."""
-    k = 1 + max((len(n) for n in neighbours), default=0)
+    counts = np.array([len(n) for n in neighbours], np.int64)
+    k = 1 + int(counts.max(initial=0))
     feat = np.zeros((len(neighbours), k, width), np.float32)
-    mask = np.zeros((len(neighbours), k), bool)
-    mask[:, STOP] = True
-    for i, n in enumerate(neighbours):
-        feat[i, 1:len(n) + 1] = n
-        mask[i, 1:len(n) + 1] = True
+    mask = np.arange(k)[None, :] <= counts[:, None]  # STOP and the neighbours
+    if counts.sum():
+        item = np.repeat(np.arange(len(neighbours)), counts)
+        slot = 1 + np.arange(len(item)) - np.repeat(np.cumsum(counts) - counts, counts)
+        feat[item, slot] = np.concatenate(neighbours)
     return feat, mask
 
 
@@ -101,13 +103,14 @@ class PanoramicEnv:
         key = (scan, node)
         if key not in self._cands:
             g = self.dataset.graph(scan)
-            pano = self.dataset.panorama(scan, g.ids[node])
+            row = self.dataset.feature_index[(scan, g.ids[node])]
+            pano = self.dataset.features[row]
             nodes = np.array(g.neighbors[node], dtype=np.int64)
             dirs = [direction(g.positions[node], g.positions[j]) for j in nodes]
             heading = np.array([h for h, _ in dirs], dtype=np.float64)
             elev = np.array([e for _, e in dirs], dtype=np.float64)
             views = np.array([closest_view(h, e) for h, e in dirs], dtype=np.int64)
-            self._cands[key] = Candidates(nodes, views, heading, elev, pano[views] if len(views) else
+            self._cands[key] = Candidates(row, nodes, views, heading, elev, pano[views] if len(views) else
                                           np.zeros((0, self.dim), np.float32))
         return self._cands[key]
 
@@ -171,28 +174,31 @@ class PanoramicEnv:
         return int(np.flatnonzero(self.candidates(st.episode.scan, st.node).nodes == hop)[0]) + 1
 
     def observe(self) -> BatchObservation:
+        """The batch's observation, assembled with one gather for the panoramas and one vectorised
+        orientation computation each for the views and for all candidates of the batch."""
         b = len(self.states)
         cand_list = [self.candidates(st.episode.scan, st.node) for st in self.states]
-        pano = np.empty((b, NUM_VIEWS, self.dim), np.float32)
-        orient = np.empty((b, NUM_VIEWS, ORIENT_DIM), np.float32)
-        neighbours = []
+        heading = np.array([st.heading for st in self.states])
+        elevation = np.array([st.elevation for st in self.states])
+        pano = self.dataset.features[np.array([c.row for c in cand_list], np.int64)]  # [B, 36, D]
+        orient = orientation_feature(VIEW_HEADINGS[None, :] - heading[:, None],
+                                     VIEW_ELEVATIONS[None, :] - elevation[:, None])  # [B, 36, 128]
+        counts = np.array([len(c.nodes) for c in cand_list], np.int64)
+        item = np.repeat(np.arange(b), counts)  # the batch item of each candidate of the batch
+        flat = np.concatenate([np.concatenate([c.image for c in cand_list]), orientation_feature(
+            np.concatenate([c.heading for c in cand_list]) - heading[item],
+            np.concatenate([c.elevation for c in cand_list]) - elevation[item])], axis=1)
+        feat, mask = stack_candidates(np.split(flat, np.cumsum(counts)[:-1]), input_dim(self.dim))
         teacher = np.empty(b, np.int64)
         dist = np.full(b, np.nan)
         ids = []
         for i, (st, c) in enumerate(zip(self.states, cand_list)):
             g = self.dataset.graph(st.episode.scan)
-            pano[i] = self.dataset.panorama(st.episode.scan, g.ids[st.node])
-            orient[i] = view_orientation(st.heading, st.elevation)
-            neighbours.append(np.concatenate(
-                [c.image, orientation_feature(c.heading - st.heading, c.elevation - st.elevation)], axis=1))
             ids.append([g.ids[j] for j in c.nodes])
             teacher[i] = self.teacher_action(st)
             if st.episode.goal is not None:
                 dist[i] = g.distances[st.node, g.index[st.episode.goal]]
-        feat, mask = stack_candidates(neighbours, input_dim(self.dim))
         return BatchObservation(
-            viewpoint=[g_id for g_id, _, _ in (st.trajectory[-1] for st in self.states)],
-            heading=np.array([st.heading for st in self.states]),
-            elevation=np.array([st.elevation for st in self.states]),
+            viewpoint=[st.trajectory[-1][0] for st in self.states], heading=heading, elevation=elevation,
             panorama=pano, view_orient=orient, cand_feat=feat, cand_mask=mask, cand_viewpoint=ids,
             teacher=teacher, distance=dist, done=np.array([st.done for st in self.states], bool))

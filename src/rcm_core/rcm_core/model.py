@@ -8,13 +8,26 @@ At step t, with panorama {v_t,j} and instruction encodings {w_i}:
 with attention(q, X) = sum_j softmax(q W_q (x_j W_x)^T) x_j. With `cross_modal=False` (the
 "- cross-modal reasoning" row) h_{t-1} attends to both modalities and the LSTM follows.
 `TrajectoryCell` (history context + trajectory LSTM) is also the matching critic's trajectory encoder.
+
+What the code does for speed without changing what it computes (docs/models.md, "Computing it fast"):
+the instruction LSTM runs over the padded words (its outputs at the valid positions are those of the
+packed run; padding is masked everywhere downstream), the textual keys {w_i} W_x are computed once
+per instruction, dropout p = 0.5 draws its mask bits from int64 draws, and the LSTM cell's gate
+matmuls are plain linears, so bf16 autocast (`precision`) runs them on the matrix units while the
+cell's elementwise state update stays in fp32. When the previous actions of T decisions are known in
+advance (teacher forcing, replay), `decide_sequence` runs only the trajectory LSTM's recurrence step
+by step: h_t does not depend on c_text, c_vis or the scores, so those, the panorama keys and the
+previous actions' LSTM input projection are computed for all T steps at once. `step` is
+`decide_sequence` with T = 1.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from . import conventions as K
@@ -40,6 +53,75 @@ class NavigatorConfig:
         return K.input_dim(self.feature_dim)
 
 
+PRECISIONS = ("fp32", "bf16")
+
+
+def resolve_precision(name: str, device: torch.device | str) -> str:
+    """`auto` -> bf16 where the hardware runs bf16 matmuls natively (CUDA with bf16 support, a CPU
+    with AMX or AVX512-BF16), else fp32; `fp32` and `bf16` as given."""
+    if name != "auto":
+        autocast(device, name)  # validates the name
+        return name
+    device = torch.device(device)
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    native = any(getattr(torch.cpu, probe, lambda: False)() for probe in
+                 ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+    return "bf16" if native else "fp32"
+
+
+def autocast(device: torch.device | str, precision: str):
+    """The autocast context of a precision: bf16 runs matmuls (and the instruction LSTM) in bfloat16
+    on CPU matrix units or CUDA tensor cores, keeping parameters, softmaxes and states in fp32."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision {precision!r} is not one of {PRECISIONS}")
+    return torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
+def compute_dtype(x: torch.Tensor) -> torch.dtype:
+    """The dtype matmuls run in on x's device: autocast's lower precision when it is on, else fp32
+    (the parameters' dtype)."""
+    if torch.is_autocast_enabled(x.device.type):
+        return torch.get_autocast_dtype(x.device.type)
+    return torch.float32
+
+
+_MASK_TABLES: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
+
+
+def _mask_table(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """[256, 8]: the eight bits of each byte value as inverted-dropout multipliers {0, 2}."""
+    key = (dtype, device)
+    if key not in _MASK_TABLES:
+        bits = torch.tensor([1, 2, 4, 8, 16, 32, 64, 128])
+        _MASK_TABLES[key] = (((torch.arange(256)[:, None] & bits) != 0) * 2).to(dtype=dtype, device=device)
+    return _MASK_TABLES[key]
+
+
+class Dropout(nn.Module):
+    """Inverted dropout. At p = 0.5 each mask bit is one random bit: 64 bits come from one int64 draw
+    and a byte -> 8 multipliers table expands them, the same Bernoulli(0.5) distribution as
+    `nn.Dropout` at a fraction of `bernoulli_`'s cost on CPU (docs/models.md). Other p use
+    `F.dropout`."""
+
+    def __init__(self, p: float) -> None:
+        super().__init__()
+        self.p = p
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        if self.p != 0.5:
+            return F.dropout(x, self.p, True)
+        n = x.numel()
+        draws = torch.randint(-2**63, 2**63 - 1, ((n + 63) // 64,), dtype=torch.int64, device=x.device)
+        mask = torch.index_select(_mask_table(x.dtype, x.device), 0, draws.view(torch.uint8).int())
+        return x * mask.view(-1)[:n].view(x.shape)
+
+    def extra_repr(self) -> str:
+        return f"p={self.p}"
+
+
 class Attention(nn.Module):
     """attention(q, X) = sum_j softmax(q W_q (x_j W_x)^T) x_j, masked."""
 
@@ -50,14 +132,30 @@ class Attention(nn.Module):
 
     def forward(self, query: torch.Tensor, context: torch.Tensor, mask: torch.Tensor | None = None,
                 keys: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """query [B, Q], context [B, N, C], mask [B, N] (True = valid) -> ([B, C], weights [B, N]).
-        `keys` is `context @ W_x` when the caller has it cached."""
+        """query [B, Q] or [B, M, Q] (M queries of the same context), context [B, N, C], mask [B, N]
+        (True = valid) -> ([B, C] or [B, M, C], weights [B, N] or [B, M, N]). `keys` is `context @ W_x`
+        when the caller has it cached."""
         keys = self.w_x(context) if keys is None else keys
-        scores = torch.bmm(keys, self.w_q(query).unsqueeze(2)).squeeze(2)
+        single = query.dim() == 2
+        q = self.w_q(query.unsqueeze(1) if single else query)  # [B, M, A]
+        scores = torch.bmm(q, keys.transpose(1, 2).to(q.dtype)).float()  # [B, M, N]
         if mask is not None:
-            scores = scores.masked_fill(~mask, float("-inf"))
-        weights = torch.softmax(scores, dim=1)
-        return torch.bmm(weights.unsqueeze(1), context).squeeze(1), weights
+            scores = scores.masked_fill(~mask[:, None, :], float("-inf"))
+        weights = torch.softmax(scores, dim=2)
+        out = torch.bmm(weights.to(context.dtype), context)
+        return (out.squeeze(1), weights.squeeze(1)) if single else (out, weights)
+
+
+class EncodedInstruction(NamedTuple):
+    """{w_i} [B, L, H], their mask [B, L] (True = a word), and the textual keys {w_i} W_x [B, L, A]."""
+
+    words: torch.Tensor
+    mask: torch.Tensor
+    keys: torch.Tensor
+
+    def expand(self, n: int) -> EncodedInstruction:
+        """A batch of one repeated n times (beam search)."""
+        return EncodedInstruction(self.words.expand(n, -1, -1), self.mask.expand(n, -1), self.keys.expand(n, -1, -1))
 
 
 class InstructionEncoder(nn.Module):
@@ -67,37 +165,64 @@ class InstructionEncoder(nn.Module):
         super().__init__()
         self.embedding = nn.Embedding(vocab_size, embedding_dim, padding_idx=PAD)
         self.lstm = nn.LSTM(embedding_dim, hidden, batch_first=True)
-        self.drop = nn.Dropout(dropout)
+        self.drop = Dropout(dropout)
 
     def forward(self, tokens: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        emb = self.drop(self.embedding(tokens))
-        packed = nn.utils.rnn.pack_padded_sequence(emb, lengths.cpu(), batch_first=True, enforce_sorted=False)
-        out, _ = self.lstm(packed)
-        out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=tokens.shape[1])
+        # A forward LSTM's outputs at the valid positions do not depend on the padding after them, so
+        # the padded run equals the packed one there; packing made the backward fill a full-size zero
+        # gradient per time step.
+        out, _ = self.lstm(self.drop(self.embedding(tokens)))
         mask = torch.arange(tokens.shape[1], device=tokens.device)[None, :] < lengths.to(tokens.device)[:, None]
         return self.drop(out), mask
 
 
 class TrajectoryCell(nn.Module):
-    """History context: v_t = attention(h_{t-1}, panorama); h_t = LSTM([v_t, a_{t-1}], h_{t-1})."""
+    """History context: v_t = attention(h_{t-1}, panorama); h_t = LSTM([v_t, a_{t-1}], h_{t-1}).
+
+    The LSTM cell (an `nn.LSTMCell`'s parameters) is computed as linears plus an fp32 state update, so
+    its matmuls follow autocast; over a sequence, the panorama keys and the a_{t-1} share of the input
+    projection are computed for all steps at once, and only the h-dependent part runs step by step."""
 
     def __init__(self, input_dim: int, hidden: int, attention_dim: int, dropout: float) -> None:
         super().__init__()
         self.hidden = hidden
+        self.input_dim = input_dim
         self.history_attention = Attention(hidden, input_dim, attention_dim)
         self.lstm = nn.LSTMCell(2 * input_dim, hidden)
-        self.drop = nn.Dropout(dropout)
+        self.drop = Dropout(dropout)
 
     def init_state(self, batch: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
         z = torch.zeros(batch, self.hidden, device=device)
         return z, z.clone()
 
-    def forward(self, panorama: torch.Tensor, prev_action: torch.Tensor,
-                state: tuple[torch.Tensor, torch.Tensor]) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+    def sequence(self, panoramas: torch.Tensor, prev_actions: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor],
+                 active: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """panoramas [B, T, 36, D+128], prev_actions [B, T, D+128] (a_{t-1}) -> (v_t [B, T, D+128],
+        h_t [B, T, H], the final state). Where `active` [B, T] is False the state is carried over
+        unchanged (finished trajectories); h_t is still reported there."""
+        d = self.input_dim
+        keys = self.history_attention.w_x(panoramas)  # [B, T, 36, A]
+        # the weight is split once per sequence: a slice per step would cost a full-size gradient each step
+        w_v = self.lstm.weight_ih[:, :d]
+        prev_gates = F.linear(prev_actions.to(compute_dtype(prev_actions)), self.lstm.weight_ih[:, d:],
+                              self.lstm.bias_ih)  # [B, T, 4H]
         h, c = state
-        v_t, _ = self.history_attention(self.drop(h), panorama)
-        h, c = self.lstm(torch.cat([v_t, prev_action], dim=1), (h, c))
-        return v_t, (h, c)
+        v_all, h_all = [], []
+        for i in range(panoramas.shape[1]):
+            v_t, _ = self.history_attention(self.drop(h), panoramas[:, i], keys=keys[:, i])
+            gates = F.linear(v_t, w_v) + prev_gates[:, i] + F.linear(h, self.lstm.weight_hh, self.lstm.bias_hh)
+            gi, gf, gg, go = gates.float().chunk(4, 1)
+            c_new = torch.sigmoid(gf) * c + torch.sigmoid(gi) * torch.tanh(gg)
+            h_new = torch.sigmoid(go) * torch.tanh(c_new)
+            if active is not None:
+                keep = active[:, i, None]
+                h, c = torch.where(keep, h_new, h), torch.where(keep, c_new, c)
+            else:
+                h, c = h_new, c_new
+            v_all.append(v_t)
+            h_all.append(h_new)
+        return torch.stack(v_all, 1), torch.stack(h_all, 1), (h, c)
 
 
 class Navigator(nn.Module):
@@ -115,30 +240,47 @@ class Navigator(nn.Module):
         self.visual_attention = Attention(cfg.language_hidden, d, cfg.visual_attention_dim) if cfg.cross_modal else None
         self.w_c = nn.Linear(cfg.trajectory_hidden + cfg.language_hidden + d, cfg.action_dim, bias=False)
         self.w_u = nn.Linear(d, cfg.action_dim, bias=False)
-        self.drop = nn.Dropout(cfg.dropout)
+        self.drop = Dropout(cfg.dropout)
 
-    def encode(self, tokens: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.encoder(tokens, lengths)
+    def encode(self, tokens: torch.Tensor, lengths: torch.Tensor) -> EncodedInstruction:
+        words, mask = self.encoder(tokens, lengths)
+        return EncodedInstruction(words, mask, self.text_attention.w_x(words))  # keys once per instruction
 
     def init_state(self, batch: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
         return self.trajectory.init_state(batch, device)
 
-    def step(self, words: torch.Tensor, word_mask: torch.Tensor, panorama: torch.Tensor, candidates: torch.Tensor,
+    def step(self, instruction: EncodedInstruction, panorama: torch.Tensor, candidates: torch.Tensor,
              cand_mask: torch.Tensor, prev_action: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor]
              ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
-        """One decision. panorama [B, 36, D+128], candidates [B, K, D+128] (0 = STOP) -> logits [B, K]."""
-        panorama = self.drop(panorama)
+        """One decision. panorama [B, 36, D+128], candidates [B, K, D+128] (0 = STOP) -> logits [B, K] (fp32)."""
+        logits, state = self.decide_sequence(instruction, panorama[:, None], candidates[:, None], cand_mask[:, None],
+                                             prev_action[:, None], state)
+        return logits[:, 0], state
+
+    def decide_sequence(self, instruction: EncodedInstruction, panoramas: torch.Tensor, candidates: torch.Tensor,
+                        cand_mask: torch.Tensor, prev_actions: torch.Tensor,
+                        state: tuple[torch.Tensor, torch.Tensor] | None = None
+                        ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """T decisions whose previous actions are known in advance: panoramas [B, T, 36, D+128],
+        candidates [B, T, K, D+128], cand_mask [B, T, K], prev_actions [B, T, D+128] (a_{t-1}; zeros at
+        the start) -> (logits [B, T, K] in fp32, the state after the last step)."""
+        words, word_mask, text_keys = instruction
+        b, t, views, d = panoramas.shape
+        dtype = compute_dtype(panoramas)
+        # cast once (the views feed two key projections and two weighted sums), then drop out
+        pano = self.drop(panoramas.to(dtype))
+        state = state if state is not None else self.init_state(b, panoramas.device)
+        h_start = state[0]
+        v_t, h_t, state = self.trajectory.sequence(pano, prev_actions, state)  # the only recurrence
         if self.cfg.cross_modal:
-            _, state = self.trajectory(panorama, prev_action, state)
-            h_t = state[0]
-            c_text, _ = self.text_attention(self.drop(h_t), words, word_mask)
-            c_vis, _ = self.visual_attention(c_text, panorama)
-        else:
-            h_prev = state[0]
-            c_text, _ = self.text_attention(self.drop(h_prev), words, word_mask)
-            c_vis, state = self.trajectory(panorama, prev_action, state)  # v_t = attention(h_{t-1}, panorama)
-            h_t = state[0]
-        query = self.w_c(self.drop(torch.cat([h_t, c_text, c_vis], dim=1)))  # [B, A]
-        keys = self.w_u(self.drop(candidates))  # [B, K, A]
-        logits = torch.bmm(keys, query.unsqueeze(2)).squeeze(2)
+            c_text, _ = self.text_attention(self.drop(h_t), words, word_mask, keys=text_keys)  # [B, T, H]
+            c_vis, _ = self.visual_attention(c_text.reshape(b * t, -1), pano.reshape(b * t, views, d))
+            c_vis = c_vis.view(b, t, d)
+        else:  # seq2seq: h_{t-1} queries the words; the history context is the visual context
+            h_prev = torch.cat([h_start[:, None], h_t[:, :-1]], 1)
+            c_text, _ = self.text_attention(self.drop(h_prev), words, word_mask, keys=text_keys)
+            c_vis = v_t
+        query = self.w_c(self.drop(torch.cat([h_t.to(dtype), c_text.to(dtype), c_vis.to(dtype)], dim=2)))  # [B, T, A]
+        keys = self.w_u(self.drop(candidates.to(dtype)))  # [B, T, K, A]
+        logits = torch.matmul(keys, query.unsqueeze(3).to(keys.dtype)).squeeze(3).float()
         return logits.masked_fill(~cand_mask, float("-inf")), state

@@ -13,18 +13,23 @@ import torch
 
 from .conventions import STOP
 from .env import BatchObservation, PanoramicEnv
-from .model import Navigator
+from .model import EncodedInstruction, Navigator, autocast, compute_dtype
 from .vocabulary import Vocabulary
 
 MODES = ("teacher", "sample", "greedy", "replay")
 
 
-def observation_tensors(obs: BatchObservation, device: torch.device
+def observation_tensors(obs: BatchObservation, device: torch.device, dtype: torch.dtype = torch.float32
                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The navigator's inputs from an observation, for the trainer's rollouts and the node's decider alike:
-    (panorama with view orientation [B, 36, D+128], candidates [B, K, D+128], candidate mask [B, K])."""
-    pano = torch.from_numpy(np.concatenate([obs.panorama, obs.view_orient], axis=2)).to(device)
-    return pano, torch.from_numpy(obs.cand_feat).to(device), torch.from_numpy(obs.cand_mask).to(device)
+    (panorama with view orientation [B, 36, D+128], candidates [B, K, D+128], candidate mask [B, K]),
+    the features in `dtype` (the matmuls' dtype: each is converted once, on the way in)."""
+    b, views, d = obs.panorama.shape
+    pano = torch.empty(b, views, d + obs.view_orient.shape[2], dtype=dtype)
+    pano[:, :, :d] = torch.from_numpy(obs.panorama)
+    pano[:, :, d:] = torch.from_numpy(obs.view_orient)
+    cand = torch.from_numpy(obs.cand_feat).to(dtype)
+    return pano.to(device), cand.to(device), torch.from_numpy(obs.cand_mask).to(device)
 
 
 @dataclass
@@ -58,28 +63,40 @@ class Rollout:
 class NavigatorAgent:
     """A navigator with its vocabulary; encodes instructions and decides, batched."""
 
-    def __init__(self, policy: Navigator, vocab: Vocabulary, device: torch.device | str = "cpu") -> None:
+    def __init__(self, policy: Navigator, vocab: Vocabulary, device: torch.device | str = "cpu",
+                 precision: str = "fp32") -> None:
         self.policy, self.vocab, self.device = policy, vocab, torch.device(device)
+        self.precision = precision
+        autocast(self.device, precision)  # validates the name
 
-    def encode(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+    def encode(self, instructions: list[str]) -> EncodedInstruction:
         tokens, lengths = self.vocab.batch(instructions)
         return self.policy.encode(torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
 
     def rollout(self, env: PanoramicEnv, episodes: list, mode: str = "greedy",
                 replay: list[list[int]] | None = None, generator: torch.Generator | None = None,
                 record_critic: bool = False) -> Rollout:
+        """Run `episodes` to their end; the forward pass runs in `precision` (backward outside it)."""
+        with autocast(self.device, self.precision):
+            return self._rollout(env, episodes, mode, replay, generator, record_critic)
+
+    def _rollout(self, env: PanoramicEnv, episodes: list, mode: str, replay: list[list[int]] | None,
+                 generator: torch.Generator | None, record_critic: bool) -> Rollout:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
+        if mode in ("teacher", "replay") and not record_critic:
+            return self._rollout_known_actions(env, episodes, mode, replay)
         obs = env.reset(episodes)
-        words, word_mask = self.encode([e.instruction for e in episodes])
+        instruction = self.encode([e.instruction for e in episodes])
+        dtype = compute_dtype(instruction.words)
         b = len(episodes)
         state = self.policy.init_state(b, self.device)
         prev = torch.zeros(b, self.policy.cfg.input_dim, device=self.device)
         out = Rollout()
         for t in range(env.max_steps + 1):
             active = ~obs.done
-            pano, cand, mask = observation_tensors(obs, self.device)
-            logits, state = self.policy.step(words, word_mask, pano, cand, mask, prev, state)
+            pano, cand, mask = observation_tensors(obs, self.device, dtype)
+            logits, state = self.policy.step(instruction, pano, cand, mask, prev, state)
             logp = torch.log_softmax(logits, 1)
             if mode == "teacher":
                 target = torch.from_numpy(np.where(active, obs.teacher, STOP)).to(self.device)
@@ -112,6 +129,63 @@ class NavigatorAgent:
             obs = env.step(np.where(active, act_np, STOP))
             if env.all_done:
                 break
+        out.final_distance = obs.distance.copy()
+        out.results = env.results()
+        return out
+
+    def _rollout_known_actions(self, env: PanoramicEnv, episodes: list, mode: str,
+                               replay: list[list[int]] | None) -> Rollout:
+        """Teacher forcing or replay: the actions do not depend on the policy, so the environment is
+        walked first and the navigator then decides all steps in one `decide_sequence` call (the same
+        decisions, batched over time)."""
+        obs = env.reset(episodes)
+        b = len(episodes)
+        seen: list[BatchObservation] = []
+        actions, active, distance = [], [], []
+        for t in range(env.max_steps + 1):
+            on = ~obs.done
+            if mode == "teacher":
+                if (obs.teacher[on] < 0).any():
+                    raise ValueError("teacher forcing needs episodes with goals")
+                act = np.where(on, obs.teacher, STOP)
+            else:
+                act = np.array([r[t] if t < len(r) else STOP for r in replay], np.int64)
+            seen.append(obs)
+            actions.append(act)
+            active.append(on)
+            distance.append(obs.distance.copy())
+            obs = env.step(np.where(on, act, STOP))
+            if env.all_done:
+                break
+        instruction = self.encode([e.instruction for e in episodes])
+        dtype = compute_dtype(instruction.words)
+        steps = len(seen)
+        k = max(o.cand_feat.shape[1] for o in seen)
+        width = seen[0].cand_feat.shape[2]
+        pano = torch.stack([observation_tensors(o, self.device, dtype)[0] for o in seen], 1)  # [B, T, 36, F]
+        cand = torch.zeros(b, steps, k, width, dtype=dtype)
+        mask = torch.zeros(b, steps, k, dtype=torch.bool)
+        for i, o in enumerate(seen):
+            cand[:, i, :o.cand_feat.shape[1]] = torch.from_numpy(o.cand_feat)
+            mask[:, i, :o.cand_mask.shape[1]] = torch.from_numpy(o.cand_mask)
+        cand, mask = cand.to(self.device), mask.to(self.device)
+        act_t = torch.from_numpy(np.stack(actions, 1)).to(self.device)  # [B, T]
+        rows = torch.arange(b, device=self.device)
+        prev = torch.zeros(b, steps, width, dtype=dtype, device=self.device)
+        for i in range(1, steps):  # a_{t-1}: the candidate chosen at the previous step (zeros for STOP)
+            prev[:, i] = cand[rows, i - 1, act_t[:, i - 1]]
+        logits, _ = self.policy.decide_sequence(instruction, pano, cand, mask, prev)
+        logp = torch.log_softmax(logits, 2)
+        taken = logp.gather(2, act_t[:, :, None]).squeeze(2)  # [B, T]
+        entropy = -(logp.exp() * logp.masked_fill(~mask, 0)).sum(2)
+        out = Rollout()
+        for i in range(steps):
+            out.log_prob.append(taken[:, i])
+            out.target_nll.append(-taken[:, i])
+            out.entropy.append(entropy[:, i])
+            out.active.append(active[i])
+            out.actions.append(actions[i])
+            out.distance.append(distance[i])
         out.final_distance = obs.distance.copy()
         out.results = env.results()
         return out

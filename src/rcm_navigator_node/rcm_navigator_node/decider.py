@@ -25,7 +25,7 @@ from rcm_core.checkpoint import load_model
 from rcm_core.conventions import STOP
 from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.env import BatchObservation, PanoramicEnv
-from rcm_core.model import Navigator, NavigatorConfig
+from rcm_core.model import EncodedInstruction, Navigator, NavigatorConfig
 from rcm_core.rollout import observation_tensors
 from rcm_core.vocabulary import UNK
 from rcm_interfaces_py.messages import MoveCommand, Observation, instruction_key, normalize_instruction
@@ -85,7 +85,7 @@ class BeamPlanner:
             raise ValueError(f"beam search: viewpoint {obs.viewpoint} of scan {obs.scan} is not on the map "
                              f"({self.dataset.split_dir})")
         episode = Episode(f"beam{obs.episode}", -obs.episode, obs.scan, (obs.viewpoint,), obs.heading, instruction)
-        return beam_search(model, self.env, episode, words[0], words[1], self.cfg.beam_size, device)
+        return beam_search(model, self.env, episode, words, self.cfg.beam_size, device)
 
     def choose(self, result: BeamSearchResult, speaker_log_probs=None) -> list[str]:
         if speaker_log_probs is not None and len(speaker_log_probs) != len(result.finished):
@@ -112,7 +112,7 @@ class Decider:
         self.generator = torch.Generator().manual_seed(seed)
         self.instruction: str | None = None
         self.key: str | None = None
-        self.words: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.words: EncodedInstruction | None = None
         self.episode: _Episode | None = None
         self.waiting: Observation | None = None  # an observation whose instruction has not arrived yet
         self.unknown_words = (0, 0)  # (unknown, total) tokens of the current instruction
@@ -174,7 +174,7 @@ class Decider:
                                         [c.feature for c in obs.candidates], [c.viewpoint for c in obs.candidates],
                                         obs.viewpoint)
         pano_t, cand_t, mask = observation_tensors(batch, self.device)
-        logits, ep.state = self.model.step(*self.words, pano_t, cand_t, mask, ep.prev, ep.state)
+        logits, ep.state = self.model.step(self.words, pano_t, cand_t, mask, ep.prev, ep.state)
         if self.mode == "sample":
             action = int(torch.multinomial(torch.softmax(logits, 1), 1, generator=self.generator))
         else:

@@ -37,8 +37,9 @@ def augmented_episodes(ctx: Context, critic: MatchingCritic, stage: str = "augme
     out = []
     for i in range(0, len(episodes), EVAL_CHUNK):
         chunk = episodes[i:i + EVAL_CHUNK]
-        ids = critic.generate(*teacher_trajectories(ctx.env, chunk, ctx.device), MAX_INSTRUCTION_TOKENS, EOS,
-                              sample=cfg.sample, generator=gen)
+        with ctx.autocast():
+            ids = critic.generate(*teacher_trajectories(ctx.env, chunk, ctx.device), MAX_INSTRUCTION_TOKENS, EOS,
+                                  sample=cfg.sample, generator=gen)
         for e, row in zip(chunk, ids.tolist()):
             text = ctx.vocab.decode(row)
             if text:

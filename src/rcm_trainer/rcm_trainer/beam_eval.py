@@ -22,8 +22,7 @@ def beam_search_episode(ctx: Context, model: Navigator, critic: MatchingCritic, 
                         beam_size: int, speaker_weight: float) -> dict:
     g = ctx.dataset.graph(episode.scan)
     tokens, lengths = token_batch(ctx, [episode.instruction])
-    words, wmask = model.encode(tokens, lengths)
-    result = search(model, ctx.env, episode, words, wmask, beam_size, ctx.device)
+    result = search(model, ctx.env, episode, model.encode(tokens, lengths), beam_size, ctx.device)
     tokens, lengths = token_batch(ctx, [episode.instruction] * len(result.finished))
     panos, acts, steps = result.critic_inputs()
     speaker = critic.instruction_log_prob(panos, acts, steps, tokens, lengths).cpu().numpy()

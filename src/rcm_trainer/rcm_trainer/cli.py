@@ -205,8 +205,7 @@ def make_plots(cfg, seed: int, base: Path, results_dir: Path) -> None:
     ctx = Context.create(cfg)
     training_curves(run, results_dir / "training_curves.png")
     model, critic = ctx.load_navigator(run / "rl_rcm.pt"), ctx.load_critic(run / "critic.pt")
-    from rcm_core.rollout import NavigatorAgent
-    agent = NavigatorAgent(model, ctx.vocab, ctx.device)
+    agent = ctx.agent(model)
     model.eval()
     hist = {}
     for split in ("val_seen", "val_unseen"):

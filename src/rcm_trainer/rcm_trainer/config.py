@@ -26,6 +26,9 @@ class CommonConfig:
     seed: int = 0
     device: str = "auto"  # auto: CUDA when present, else CPU
     threads: int = 2
+    # matmul precision of the forward passes: auto = bf16 where the hardware has native bf16 matmuls
+    # (AMX / AVX512-BF16 CPUs, CUDA), else fp32 (measured: bench/bench_train.py; tests/test_fast_path.py)
+    precision: str = "auto"
     batch_size: int = 64
     max_steps: int = DEFAULT_MAX_STEPS
     min_word_count: int = 5

@@ -22,7 +22,7 @@ from rcm_core.critic import CriticConfig, MatchingCritic
 from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.env import PanoramicEnv
 from rcm_core.metrics import evaluate, parse_results
-from rcm_core.model import Navigator, NavigatorConfig
+from rcm_core.model import Navigator, NavigatorConfig, autocast, resolve_precision
 from rcm_core.rollout import NavigatorAgent
 from rcm_core.vocabulary import Vocabulary, load_glove
 
@@ -81,6 +81,18 @@ class Context:
             f.write(json.dumps({"time": time.time(), **record}) + "\n")
 
     # ------------------------------------------------------------- models
+    @property
+    def precision(self) -> str:
+        """The matmul precision of every forward pass (`common.precision`, `auto` resolved)."""
+        return resolve_precision(self.cfg.common.precision, self.device)
+
+    def agent(self, model: Navigator) -> NavigatorAgent:
+        return NavigatorAgent(model, self.vocab, self.device, self.precision)
+
+    def autocast(self):
+        """The precision's autocast context, for the critic's forward passes."""
+        return autocast(self.device, self.precision)
+
     def new_navigator(self, cross_modal: bool = True) -> Navigator:
         m = self.cfg.model
         cfg = NavigatorConfig(len(self.vocab), self.dataset.feature_dim, m.embedding_dim, m.hidden, m.hidden,
@@ -118,7 +130,7 @@ class Context:
     # --------------------------------------------------------- evaluation
     def evaluate_navigator(self, model: Navigator, split: str, mode: str = "greedy",
                            episodes: list[Episode] | None = None) -> tuple[dict, list[dict]]:
-        agent = NavigatorAgent(model, self.vocab, self.device)
+        agent = self.agent(model)
         eps = episodes if episodes is not None else self.dataset.splits[split]
         results: list[dict] = []
         was_training = model.training

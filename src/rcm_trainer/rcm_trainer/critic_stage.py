@@ -47,7 +47,8 @@ def critic_scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tens
     was = critic.training
     critic.eval()
     tokens, lengths = token_batch(ctx, texts)
-    out = critic.intrinsic_reward(*inputs, tokens, lengths)
+    with ctx.autocast():
+        out = critic.intrinsic_reward(*inputs, tokens, lengths)
     critic.train(was)
     return out
 
@@ -59,7 +60,8 @@ def critic_perplexity(ctx: Context, critic: MatchingCritic, episodes: list[Episo
     for i in range(0, len(episodes), EVAL_CHUNK):
         chunk = episodes[i:i + EVAL_CHUNK]
         tokens, lengths = token_batch(ctx, [e.instruction for e in chunk])
-        logp = critic.token_log_probs(*teacher_trajectories(ctx.env, chunk, ctx.device), tokens, lengths)
+        with ctx.autocast():
+            logp = critic.token_log_probs(*teacher_trajectories(ctx.env, chunk, ctx.device), tokens, lengths)
         nll -= float(logp.sum())
         count += int(lengths.sum())
     critic.train()
@@ -75,7 +77,8 @@ def pretrain_critic(ctx: Context, stage: str = "critic") -> tuple[MatchingCritic
     def step(_: int) -> tuple[torch.Tensor, dict]:
         batch = next(it)
         tokens, lengths = token_batch(ctx, [e.instruction for e in batch])
-        return critic.loss(*teacher_trajectories(ctx.env, batch, ctx.device), tokens, lengths), {}
+        with ctx.autocast():
+            return critic.loss(*teacher_trajectories(ctx.env, batch, ctx.device), tokens, lengths), {}
 
     val = ctx.dataset.splits["val_seen"]
     result = fit(ctx, stage, critic, cfg.lr, cfg.iterations, cfg.patience, step,

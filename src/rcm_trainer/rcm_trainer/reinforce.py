@@ -18,7 +18,7 @@ import torch
 from rcm_core.critic import MatchingCritic
 from rcm_core.dataset import Episode
 from rcm_core.model import Navigator
-from rcm_core.rollout import NavigatorAgent, Rollout
+from rcm_core.rollout import Rollout
 
 from .context import Context, FitResult, batches, fit
 from .critic_stage import critic_scores
@@ -72,7 +72,7 @@ def train_rl(ctx: Context, model: Navigator, critic: MatchingCritic | None, stag
     cfg = ctx.cfg.rl
     if cfg.intrinsic and critic is None:
         raise ValueError("rl.intrinsic needs a matching critic")
-    agent = NavigatorAgent(model, ctx.vocab, ctx.device)
+    agent = ctx.agent(model)
     data = ctx.dataset.splits["train"] + list(extra or [])
     it = batches(data, ctx.cfg.common.batch_size, ctx.rng(stage))
     gen = torch.Generator().manual_seed(ctx.cfg.common.seed + 1000 * ctx.rank)

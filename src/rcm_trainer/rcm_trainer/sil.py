@@ -41,7 +41,7 @@ def goal_free(e: Episode) -> Episode:
 @torch.no_grad()
 def explore(ctx: Context, model: Navigator, critic: MatchingCritic, episodes: list[Episode], samples: int,
             seed: int) -> dict[str, BufferEntry]:
-    agent = NavigatorAgent(model, ctx.vocab, ctx.device)
+    agent = ctx.agent(model)
     free = [goal_free(e) for e in episodes]
     gen = torch.Generator().manual_seed(seed)
     model.eval()  # sampling from the policy itself, without dropout noise
@@ -77,7 +77,7 @@ def train_sil(ctx: Context, model: Navigator, critic: MatchingCritic, stage: str
     scores = np.array([b.score for b in entries])
     info = {"explored": len(entries), "mean_best_r_intr": float(scores.mean()) if len(scores) else 0.0}
     ctx.log(stage, {"stage": stage, **info})
-    agent = NavigatorAgent(model, ctx.vocab, ctx.device)
+    agent = ctx.agent(model)
     it = batches(entries, min(ctx.cfg.common.batch_size, len(entries)), ctx.rng(stage + "/batches"))
     unseen = split != "train"
     result = fit(ctx, stage, model, cfg.lr, cfg.iterations, cfg.patience,

@@ -27,7 +27,7 @@ def selection_score(ctx: Context, model: Navigator) -> dict:
 
 def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Episode] | None = None) -> FitResult:
     cfg = ctx.cfg.supervised
-    agent = NavigatorAgent(model, ctx.vocab, ctx.device)
+    agent = ctx.agent(model)
     data = ctx.dataset.splits["train"] + list(extra or [])
     it = batches(data, ctx.cfg.common.batch_size, ctx.rng(stage))
     return fit(ctx, stage, model, cfg.lr, cfg.iterations, cfg.patience,

@@ -1,0 +1,172 @@
+"""The fast path computes what the original trainer computed (issue: "the same numbers").
+
+The reference (`reference_navigator.py`) is the original step-by-step fp32 navigator; the product's
+navigator runs the padded instruction LSTM, cached textual keys, the batched-over-time teacher-forced
+pass, the byte-table dropout and, in bf16, autocast. Tolerances: fp32 agrees to 1e-5 on the loss;
+bf16 agrees to 2 % on the loss and its gradient points the same way (cosine >= 0.99)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import small_config
+from rcm_core.model import Dropout, resolve_precision
+from rcm_core.rollout import NavigatorAgent
+from reference_navigator import ReferenceNavigator, reference_teacher_loss
+
+
+def _pair(tiny_world: Path, tmp_path: Path, cross_modal: bool = True):
+    from rcm_trainer.context import Context
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "model.dropout=0.0", "common.precision=fp32"))
+    torch.manual_seed(0)
+    nav = ctx.new_navigator(cross_modal)
+    ref = ReferenceNavigator(nav.cfg)
+    ref.load_state_dict(nav.state_dict())  # the same parameters, by name
+    return ctx, nav, ref, ctx.dataset.splits["train"][:16]
+
+
+def _fast_loss(ctx, nav, episodes, precision: str) -> torch.Tensor:
+    from rcm_trainer.supervised import sl_loss
+
+    return sl_loss(NavigatorAgent(nav, ctx.vocab, precision=precision), ctx, episodes)
+
+
+def _grads(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {n: p.grad.detach().clone() for n, p in model.named_parameters() if p.grad is not None}
+
+
+@pytest.mark.parametrize("cross_modal", [True, False])
+def test_fp32_loss_gradients_and_adam_step_match_the_reference(tiny_world: Path, tmp_path: Path,
+                                                               cross_modal: bool) -> None:
+    ctx, nav, ref, eps = _pair(tiny_world, tmp_path, cross_modal)
+    nav.train()
+    ref.train()
+    fast = _fast_loss(ctx, nav, eps, "fp32")
+    slow = reference_teacher_loss(ref, ctx.vocab, ctx.env, eps)
+    assert abs(fast.item() - slow.item()) <= 1e-5, (fast.item(), slow.item())
+    fast.backward()
+    slow.backward()
+    g_fast, g_slow = _grads(nav), _grads(ref)
+    assert g_fast.keys() == g_slow.keys()
+    for name in g_fast:
+        torch.testing.assert_close(g_fast[name], g_slow[name], rtol=1e-4, atol=1e-6, msg=name)
+    before = {n: p.detach().clone() for n, p in nav.named_parameters()}
+    for model in (nav, ref):
+        opt = torch.optim.Adam(model.parameters(), lr=1e-4, weight_decay=5e-4)
+        opt.step()
+    step_fast = torch.cat([(p.detach() - before[n]).flatten() for n, p in nav.named_parameters()])
+    step_slow = torch.cat([(p.detach() - before[n]).flatten() for n, p in ref.named_parameters()])
+    # Adam's first step is lr * sign(g) where g is not ~0: the two steps agree almost everywhere
+    assert torch.nn.functional.cosine_similarity(step_fast, step_slow, dim=0) > 0.999
+    assert (step_fast - step_slow).abs().max() <= 2e-4 + 1e-7
+
+
+def test_bf16_loss_and_gradient_stay_close_to_the_reference(tiny_world: Path, tmp_path: Path) -> None:
+    ctx, nav, ref, eps = _pair(tiny_world, tmp_path)
+    fast = _fast_loss(ctx, nav, eps, "bf16")
+    slow = reference_teacher_loss(ref, ctx.vocab, ctx.env, eps)
+    assert abs(fast.item() - slow.item()) <= 0.02 * abs(slow.item())
+    fast.backward()
+    slow.backward()
+    g_fast, g_slow = _grads(nav), _grads(ref)
+    flat_fast = torch.cat([g_fast[n].flatten() for n in sorted(g_fast)])
+    flat_slow = torch.cat([g_slow[n].flatten() for n in sorted(g_slow)])
+    assert torch.nn.functional.cosine_similarity(flat_fast, flat_slow, dim=0) > 0.99
+
+
+def test_sampling_path_decides_like_the_reference(tiny_world: Path, tmp_path: Path) -> None:
+    """Greedy rollouts (one `step` per decision, the node's and RL's path) take the reference's actions."""
+    ctx, nav, ref, _ = _pair(tiny_world, tmp_path)
+    nav.eval()
+    ref.eval()
+    eps = ctx.dataset.splits["val_unseen"][:24]
+    with torch.no_grad():
+        ro = NavigatorAgent(nav, ctx.vocab, precision="fp32").rollout(ctx.env, eps, "greedy")
+        tokens, lengths = ctx.vocab.batch([e.instruction for e in eps])
+        words, mask = ref.encode(torch.from_numpy(tokens), torch.from_numpy(lengths))
+        obs = ctx.env.reset(eps)
+        state = ref.init_state(len(eps), torch.device("cpu"))
+        prev = torch.zeros(len(eps), ref.cfg.input_dim)
+        import numpy as np
+
+        for t in range(len(ro.actions)):
+            pano = torch.from_numpy(np.concatenate([obs.panorama, obs.view_orient], axis=2))
+            cand = torch.from_numpy(obs.cand_feat)
+            logits, state = ref.step(words, mask, pano, cand, torch.from_numpy(obs.cand_mask), prev, state)
+            action = logits.argmax(1)
+            active = ro.active[t]
+            assert (action.numpy()[active] == ro.actions[t][active]).all(), t
+            prev = cand[torch.arange(len(eps)), action]
+            obs = ctx.env.step(np.where(active, action.numpy(), 0))
+
+
+def test_critic_trajectory_encoding_matches_the_reference(tiny_world: Path, tmp_path: Path) -> None:
+    from rcm_trainer.critic_stage import teacher_trajectories
+    from reference_navigator import TrajectoryCell as ReferenceCell
+
+    ctx, _, _, eps = _pair(tiny_world, tmp_path)
+    critic = ctx.new_critic().eval()
+    cfg = critic.cfg
+    ref = ReferenceCell(cfg.input_dim, cfg.trajectory_hidden, cfg.history_attention_dim, 0.0).eval()
+    ref.load_state_dict(critic.trajectory.state_dict())
+    panos, acts, steps = teacher_trajectories(ctx.env, eps, torch.device("cpu"))
+    with torch.no_grad():
+        hs, mask, (h, c) = critic.encode(panos, acts, steps)
+        state = ref.init_state(len(eps), torch.device("cpu"))
+        outs = []
+        for i in range(panos.shape[1]):  # the original loop: state frozen after a trajectory's end
+            _, new = ref(panos[:, i], acts[:, i], state)
+            keep = mask[:, i, None]
+            state = (torch.where(keep, new[0], state[0]), torch.where(keep, new[1], state[1]))
+            outs.append(new[0])
+    torch.testing.assert_close(hs, torch.stack(outs, 1), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(h, state[0], rtol=1e-5, atol=1e-6)
+
+
+def test_dropout_keeps_half_scales_by_two_and_passes_the_mask_back() -> None:
+    torch.manual_seed(0)
+    drop = Dropout(0.5).train()
+    x = torch.ones(1000, 1003, requires_grad=True)  # not a multiple of 64 elements
+    y = drop(x)
+    keep = y.detach() != 0
+    assert set(torch.unique(y.detach()).tolist()) == {0.0, 2.0}
+    assert abs(keep.float().mean().item() - 0.5) < 0.003  # 1M draws: std 0.0005
+    # neighbouring elements are independent (each bit of a draw is one element)
+    pair = (keep[:, 1:] & keep[:, :-1]).float().mean().item()
+    assert abs(pair - 0.25) < 0.003
+    y.sum().backward()
+    assert torch.equal(x.grad, keep.float() * 2)
+    assert torch.equal(drop.eval()(x), x)
+    assert torch.equal(Dropout(0.0).train()(x), x)
+
+
+def test_precision_names() -> None:
+    assert resolve_precision("fp32", "cpu") == "fp32"
+    assert resolve_precision("bf16", "cpu") == "bf16"
+    assert resolve_precision("auto", "cpu") in ("fp32", "bf16")
+    with pytest.raises(ValueError, match="precision"):
+        resolve_precision("fp8", "cpu")
+
+
+def test_short_supervised_run_reaches_the_same_validation_metrics_in_bf16(tiny_world: Path, tmp_path: Path) -> None:
+    """The same seed trained in fp32 and in bf16: validation SR and SPL within 10 points (the tiny world's
+    val_unseen has 30 episodes, so one episode is 3.3 points; a run's seed spread is larger)."""
+    from rcm_trainer.context import Context
+    from rcm_trainer.supervised import train_supervised
+
+    scores = {}
+    for precision in ("fp32", "bf16"):
+        ctx = Context.create(small_config(tiny_world, tmp_path / precision, "supervised.iterations=40",
+                                          "supervised.lr=1e-3", "supervised.patience=100",
+                                          f"common.precision={precision}"))
+        nav = ctx.new_navigator()
+        result = train_supervised(ctx, nav, "sl")
+        summary, _ = ctx.evaluate_navigator(nav, "val_unseen")
+        scores[precision] = (100 * summary["success"], 100 * summary["spl"], result.history[-1]["loss"])
+    (sr32, spl32, loss32), (sr16, spl16, loss16) = scores["fp32"], scores["bf16"]
+    assert abs(sr32 - sr16) <= 10 and abs(spl32 - spl16) <= 10, scores
+    assert math.isfinite(loss16) and abs(loss32 - loss16) <= 0.25 * loss32, scores
