@@ -1,14 +1,18 @@
-"""Benchmark of training throughput: episodes per second of the supervised and the RL stage (batch 64,
-paper-sized models) at D = the default and D = 2048, the achieved fraction of this machine's own dense
-matmul throughput, and the whole pipeline's wall time (from results/pipeline_time.json). Prints, writes JSON.
+"""Benchmark of training throughput, in one run: episodes per second of the supervised stage, the RL
+stage (sampling, critic scores, loss, update) and greedy evaluation, at D = the default world's and
+D = 2048, in each precision; the achieved GFLOP/s as a fraction of this machine's fp32 and bf16
+matmul rates, measured in the same run on the trainer's own matmul shapes. Prints, writes JSON.
 
     python bench/bench_train.py --data data/default --out bench/out/train.json
+
+Run it on an idle machine: under load the matmul rates collapse and the ratios mean nothing.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import platform
 import statistics
 import tempfile
 import time
@@ -16,33 +20,58 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
-from rcm_core.rollout import NavigatorAgent
+from rcm_core.conventions import EVAL_CHUNK
+from rcm_trainer.config import load_config
 from rcm_trainer.context import Context, batches
 from rcm_trainer.critic_stage import critic_scores
 from rcm_trainer.reinforce import advantages, reinforce_loss
 from rcm_trainer.supervised import sl_loss
+from rcm_world.generate import PRESETS, generate
 from torch.utils.flop_counter import FlopCounterMode
 
-from rcm_trainer.config import load_config
+# (m, k, n) of the trainer's big matmuls: panorama keys, textual keys, the LSTM cell's input projection
+SHAPES = ((2304, 640, 256), (4096, 512, 512), (1024, 1280, 2048), (2048, 2048, 2048))
 
 
-def matmul_gflops(n: int = 2048, repeats: int = 10) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
+def matmul_rates(repeats: int = 20) -> dict:
+    """GFLOP/s of fp32 and bf16 matmuls at SHAPES (median of `repeats`)."""
+    out = {}
+    for dtype in (torch.float32, torch.bfloat16):
+        rates = {}
+        for m, k, n in SHAPES:
+            a, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype)
+            a @ b
+            times = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                a @ b
+                times.append(time.perf_counter() - t)
+            rates[f"{m}x{k}x{n}"] = 2 * m * k * n / statistics.median(times) / 1e9
+        out["fp32" if dtype == torch.float32 else "bf16"] = {"shapes": rates, "best": max(rates.values())}
+    return out
+
+
+def _timed(step, iterations: int) -> tuple[float, float]:
+    """(median seconds of `step`, GFLOP counted in one run of it) after one warm-up."""
+    step()
+    with FlopCounterMode(display=False) as counter:
+        step()
     times = []
-    for _ in range(repeats):
+    for _ in range(iterations):
         t = time.perf_counter()
-        a @ b
+        step()
         times.append(time.perf_counter() - t)
-    return 2 * n**3 / statistics.median(times) / 1e9
+    return statistics.median(times), counter.get_total_flops() / 1e9
 
 
-def bench(data: Path, out: Path, iterations: int) -> dict:
-    ctx = Context.create(load_config(None, [f"common.data={data}", f"common.out={out}", "common.progress=false"]))
+def bench(data: Path, out: Path, iterations: int, precision: str, batch: int) -> dict:
+    ctx = Context.create(load_config(None, [f"common.data={data}", f"common.out={out}", "common.progress=false",
+                                            f"common.precision={precision}", f"common.batch_size={batch}"]))
     nav, critic = ctx.new_navigator(), ctx.new_critic()
-    agent = NavigatorAgent(nav, ctx.vocab)
+    critic.eval()
+    agent = ctx.agent(nav)
     opt = ctx.optimizer(nav, 1e-4)
-    it = batches(ctx.dataset.splits["train"], 64, ctx.rng("bench"))
+    it = batches(ctx.dataset.splits["train"], batch, ctx.rng("bench"))
     gen = torch.Generator().manual_seed(0)
 
     def sl_step() -> None:
@@ -52,31 +81,29 @@ def bench(data: Path, out: Path, iterations: int) -> dict:
         opt.step()
 
     def rl_step() -> None:
-        batch = next(it)
-        ro = agent.rollout(ctx.env, batch, "sample", generator=gen, record_critic=True)
-        r = critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in batch]).numpy()
+        episodes = next(it)
+        ro = agent.rollout(ctx.env, episodes, "sample", generator=gen, record_critic=True)
+        r = critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in episodes]).numpy()
         loss = reinforce_loss(ro, advantages(ro, r, ctx.cfg.rl), ctx.device)
         opt.zero_grad()
         loss.backward()
         opt.step()
 
-    result = {"feature_dim": ctx.dataset.feature_dim}
-    for name, step in (("supervised", sl_step), ("rl", rl_step)):
-        step()  # warm-up
-        with FlopCounterMode(display=False) as counter:
-            t = time.perf_counter()
-            step()
-            counted = time.perf_counter() - t
-        times = []
-        for _ in range(iterations):
-            t = time.perf_counter()
-            step()
-            times.append(time.perf_counter() - t)
-        med = statistics.median(times)
-        result[name] = {"episodes_per_s": 64 / med, "seconds_per_iteration_median": med,
-                        "gflop_per_iteration": counter.get_total_flops() / 1e9,
-                        "achieved_gflops": counter.get_total_flops() / 1e9 / med,
-                        "flop_counted_iteration_seconds": counted}
+    split = ctx.dataset.splits["val_unseen"]
+
+    def eval_split() -> None:
+        nav.eval()
+        with torch.no_grad():
+            for i in range(0, len(split), EVAL_CHUNK):
+                agent.rollout(ctx.env, split[i:i + EVAL_CHUNK], "greedy")
+        nav.train()
+
+    result = {"feature_dim": ctx.dataset.feature_dim, "precision": ctx.precision, "batch": batch}
+    for name, step, episodes in (("supervised", sl_step, batch), ("rl", rl_step, batch),
+                                 ("greedy_eval", eval_split, len(split))):
+        seconds, gflop = _timed(step, iterations if name != "greedy_eval" else max(2, iterations // 2))
+        result[name] = {"episodes_per_s": episodes / seconds, "seconds_median": seconds, "episodes": episodes,
+                        "gflop": gflop, "achieved_gflops": gflop / seconds}
     return result
 
 
@@ -84,32 +111,36 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path("data/default"))
     ap.add_argument("--out", type=Path, default=Path("bench/out/train.json"))
-    ap.add_argument("--iterations", type=int, default=5)
-    ap.add_argument("--pipeline-time", type=Path, default=Path("results/pipeline_time.json"),
-                    help="the pipeline_time.json of a timed `rcm_train pipeline` run")
+    ap.add_argument("--iterations", type=int, default=7)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--precisions", nargs="+", default=["fp32", "bf16"])
+    ap.add_argument("--skip-2048", action="store_true", help="only the default world's D")
     args = ap.parse_args()
     torch.set_num_threads(2)
-    peak = matmul_gflops()
-    report = {"matmul_gflops_fp32_2048": peak, "threads": torch.get_num_threads()}
+    rates = matmul_rates()
+    report = {"machine": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
+              "torch": torch.__version__, "matmul_gflops": rates, "runs": []}
+    print(f"matmul GFLOP/s at the trainer's shapes: fp32 best {rates['fp32']['best']:.0f}, "
+          f"bf16 best {rates['bf16']['best']:.0f}")
     with tempfile.TemporaryDirectory() as tmp:
-        report["default"] = bench(args.data, Path(tmp) / "a", args.iterations)
-        from rcm_world.generate import PRESETS, generate
-        d2048 = Path(tmp) / "d2048"
-        preset = PRESETS["default"]
-        generate(d2048, replace(preset, render=replace(preset.render, feature_dim=2048)), feature_format="hdf5",
-                 verbose=False)
-        report["D2048"] = bench(d2048, Path(tmp) / "b", args.iterations)
-    for key in ("default", "D2048"):
-        for stage in ("supervised", "rl"):
-            r = report[key][stage]
-            r["fraction_of_matmul_peak"] = r["achieved_gflops"] / peak
-            print(f"D={report[key]['feature_dim']} {stage}: {r['episodes_per_s']:.1f} episodes/s, "
-                  f"{r['achieved_gflops']:.1f} GFLOP/s = {100 * r['fraction_of_matmul_peak']:.1f}% of the "
-                  f"{peak:.1f} GFLOP/s dense matmul")
-    timing = args.pipeline_time
-    if timing.exists():
-        report["pipeline"] = json.loads(timing.read_text())
-        print(f"pipeline: {report['pipeline']['wall_seconds']:.0f} s for seeds {report['pipeline']['seeds']}")
+        worlds = [args.data]
+        if not args.skip_2048:
+            d2048 = Path(tmp) / "d2048"
+            preset = PRESETS["default"]
+            generate(d2048, replace(preset, render=replace(preset.render, feature_dim=2048)), feature_format="hdf5",
+                     verbose=False)
+            worlds.append(d2048)
+        for k, world in enumerate(worlds):
+            for precision in args.precisions:
+                run = bench(world, Path(tmp) / f"run{k}{precision}", args.iterations, precision, args.batch)
+                report["runs"].append(run)
+                for stage in ("supervised", "rl", "greedy_eval"):
+                    r = run[stage]
+                    r["fraction_of_fp32_matmul"] = r["achieved_gflops"] / rates["fp32"]["best"]
+                    r["fraction_of_bf16_matmul"] = r["achieved_gflops"] / rates["bf16"]["best"]
+                    print(f"D={run['feature_dim']} {precision} {stage}: {r['episodes_per_s']:.1f} episodes/s, "
+                          f"{r['achieved_gflops']:.0f} GFLOP/s = {100 * r['fraction_of_fp32_matmul']:.0f}% of fp32 / "
+                          f"{100 * r['fraction_of_bf16_matmul']:.0f}% of bf16 matmul")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
     print(f"wrote {args.out}")

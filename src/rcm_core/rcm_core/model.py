@@ -168,12 +168,34 @@ class InstructionEncoder(nn.Module):
         self.drop = Dropout(dropout)
 
     def forward(self, tokens: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        # A forward LSTM's outputs at the valid positions do not depend on the padding after them, so
-        # the padded run equals the packed one there; packing made the backward fill a full-size zero
-        # gradient per time step.
-        out, _ = self.lstm(self.drop(self.embedding(tokens)))
         mask = torch.arange(tokens.shape[1], device=tokens.device)[None, :] < lengths.to(tokens.device)[:, None]
-        return self.drop(out), mask
+        return self.drop(lstm_by_length(self.lstm, self.drop(self.embedding(tokens)), lengths)), mask
+
+
+def lstm_by_length(lstm: nn.LSTM, x: torch.Tensor, lengths: torch.Tensor, segments: int = 4) -> torch.Tensor:
+    """A batch-first one-layer LSTM over padded sequences x [B, L, E] -> outputs [B, L, H] (zeros after
+    each sequence's end). A forward LSTM's outputs at the valid positions do not depend on what
+    follows, so the run is cut in time at the batch's length quartiles and each later segment runs only
+    the sequences still going, from their state: the cost follows the lengths, not B x the longest.
+    (`pack_padded_sequence` does the same per time step, but its backward fills a full-size zero
+    gradient for every step.)"""
+    b, length = x.shape[:2]
+    lengths = lengths.to(x.device)
+    order = torch.argsort(lengths, descending=True, stable=True)
+    sorted_len = lengths[order].tolist()
+    xs = x[order]
+    cuts = sorted({int(sorted_len[min(b - 1, (b * q) // segments)]) for q in range(1, segments)} | {0})
+    cuts = [c for c in cuts if c < length] + [length]
+    pieces, state = [], None
+    for start, end in zip(cuts[:-1], cuts[1:]):
+        n = sum(1 for n_tok in sorted_len if n_tok > start)  # the still-running prefix of the sorted batch
+        if state is not None:
+            state = (state[0][:, :n].contiguous(), state[1][:, :n].contiguous())
+        out, state = lstm(xs[:n, start:end], state)
+        pieces.append(F.pad(out, (0, 0, 0, 0, 0, b - n)))  # rows of finished sequences: zeros
+    out = torch.cat(pieces, 1)
+    out = out * (torch.arange(length, device=x.device)[None, :] < lengths[order][:, None])[..., None]
+    return out[torch.argsort(order)]
 
 
 class TrajectoryCell(nn.Module):
@@ -202,16 +224,19 @@ class TrajectoryCell(nn.Module):
         h_t [B, T, H], the final state). Where `active` [B, T] is False the state is carried over
         unchanged (finished trajectories); h_t is still reported there."""
         d = self.input_dim
-        keys = self.history_attention.w_x(panoramas)  # [B, T, 36, A]
-        # the weight is split once per sequence: a slice per step would cost a full-size gradient each step
-        w_v = self.lstm.weight_ih[:, :d]
-        prev_gates = F.linear(prev_actions.to(compute_dtype(prev_actions)), self.lstm.weight_ih[:, d:],
-                              self.lstm.bias_ih)  # [B, T, 4H]
+        dtype = compute_dtype(panoramas)
+        # Per-step pieces come from unbind, whose backward stacks the steps' gradients once (indexing
+        # [:, i] would build and add a full-size gradient per step), and the input weight is split and
+        # cast once per sequence (autocast does not cache casts of a slice).
+        keys = self.history_attention.w_x(panoramas).unbind(1)  # T x [B, 36, A]
+        w_v = self.lstm.weight_ih[:, :d].to(dtype)
+        prev_gates = F.linear(prev_actions.to(dtype), self.lstm.weight_ih[:, d:].to(dtype),
+                              self.lstm.bias_ih.to(dtype)).unbind(1)  # T x [B, 4H]
         h, c = state
         v_all, h_all = [], []
-        for i in range(panoramas.shape[1]):
-            v_t, _ = self.history_attention(self.drop(h), panoramas[:, i], keys=keys[:, i])
-            gates = F.linear(v_t, w_v) + prev_gates[:, i] + F.linear(h, self.lstm.weight_hh, self.lstm.bias_hh)
+        for i, pano in enumerate(panoramas.unbind(1)):
+            v_t, _ = self.history_attention(self.drop(h), pano, keys=keys[i])
+            gates = F.linear(v_t.to(dtype), w_v) + prev_gates[i] + F.linear(h, self.lstm.weight_hh, self.lstm.bias_hh)
             gi, gf, gg, go = gates.float().chunk(4, 1)
             c_new = torch.sigmoid(gf) * c + torch.sigmoid(gi) * torch.tanh(gg)
             h_new = torch.sigmoid(go) * torch.tanh(c_new)

@@ -19,13 +19,14 @@ from .vocabulary import Vocabulary
 MODES = ("teacher", "sample", "greedy", "replay")
 
 
-def observation_tensors(obs: BatchObservation, device: torch.device, dtype: torch.dtype = torch.float32
-                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def observation_tensors(obs: BatchObservation, device: torch.device, dtype: torch.dtype = torch.float32,
+                        out: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The navigator's inputs from an observation, for the trainer's rollouts and the node's decider alike:
     (panorama with view orientation [B, 36, D+128], candidates [B, K, D+128], candidate mask [B, K]),
-    the features in `dtype` (the matmuls' dtype: each is converted once, on the way in)."""
+    the features in `dtype` (the matmuls' dtype: each is converted once, on the way in); the panorama
+    is written into `out` [B, 36, D+128] when given (a slice of a sequence buffer)."""
     b, views, d = obs.panorama.shape
-    pano = torch.empty(b, views, d + obs.view_orient.shape[2], dtype=dtype)
+    pano = torch.empty(b, views, d + obs.view_orient.shape[2], dtype=dtype) if out is None else out
     pano[:, :, :d] = torch.from_numpy(obs.panorama)
     pano[:, :, d:] = torch.from_numpy(obs.view_orient)
     cand = torch.from_numpy(obs.cand_feat).to(dtype)
@@ -162,7 +163,10 @@ class NavigatorAgent:
         steps = len(seen)
         k = max(o.cand_feat.shape[1] for o in seen)
         width = seen[0].cand_feat.shape[2]
-        pano = torch.stack([observation_tensors(o, self.device, dtype)[0] for o in seen], 1)  # [B, T, 36, F]
+        pano = torch.empty(b, steps, *seen[0].panorama.shape[1:2], width, dtype=dtype)  # [B, T, 36, F]
+        for i, o in enumerate(seen):
+            observation_tensors(o, self.device, dtype, out=pano[:, i])
+        pano = pano.to(self.device)
         cand = torch.zeros(b, steps, k, width, dtype=dtype)
         mask = torch.zeros(b, steps, k, dtype=torch.bool)
         for i, o in enumerate(seen):
