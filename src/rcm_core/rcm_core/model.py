@@ -137,8 +137,11 @@ class Attention(nn.Module):
         when the caller has it cached."""
         keys = self.w_x(context) if keys is None else keys
         single = query.dim() == 2
-        q = self.w_q(query.unsqueeze(1) if single else query)  # [B, M, A]
-        scores = torch.bmm(q, keys.transpose(1, 2).to(q.dtype)).float()  # [B, M, N]
+        q = self.w_q(query)
+        if single:  # keys @ q: measured faster than q @ keys^T for one query
+            scores = torch.bmm(keys.to(q.dtype), q.unsqueeze(2)).transpose(1, 2).float()  # [B, 1, N]
+        else:
+            scores = torch.bmm(q, keys.transpose(1, 2).to(q.dtype)).float()  # [B, M, N]
         if mask is not None:
             scores = scores.masked_fill(~mask[:, None, :], float("-inf"))
         weights = torch.softmax(scores, dim=2)
@@ -186,16 +189,32 @@ def lstm_by_length(lstm: nn.LSTM, x: torch.Tensor, lengths: torch.Tensor, segmen
     xs = x[order]
     cuts = sorted({int(sorted_len[min(b - 1, (b * q) // segments)]) for q in range(1, segments)} | {0})
     cuts = [c for c in cuts if c < length] + [length]
+    work = sum((end - start) * sum(1 for n_tok in sorted_len if n_tok > start) for start, end in zip(cuts, cuts[1:]))
+    if work > 0.75 * b * length:  # similar lengths (a length-sorted chunk): one call costs less than the cuts
+        cuts = [0, length]
     pieces, state = [], None
     for start, end in zip(cuts[:-1], cuts[1:]):
         n = sum(1 for n_tok in sorted_len if n_tok > start)  # the still-running prefix of the sorted batch
+        # oneDNN's bf16 LSTM is several times slower at some batch sizes (79: 44 ms, 80: 12 ms for 35
+        # steps, measured): run a multiple of 16 rows, the extra ones zeros
+        rows = -(-n // 16) * 16
+        seg = F.pad(xs[:n, start:end], (0, 0, 0, 0, 0, rows - n))
         if state is not None:
-            state = (state[0][:, :n].contiguous(), state[1][:, :n].contiguous())
-        out, state = lstm(xs[:n, start:end], state)
+            state = tuple(F.pad(s[:, :n], (0, 0, 0, rows - n)) for s in state)
+        out, state = lstm(seg, state)
+        out = out[:n]
         pieces.append(F.pad(out, (0, 0, 0, 0, 0, b - n)))  # rows of finished sequences: zeros
     out = torch.cat(pieces, 1)
     out = out * (torch.arange(length, device=x.device)[None, :] < lengths[order][:, None])[..., None]
     return out[torch.argsort(order)]
+
+
+class CellWeights(NamedTuple):
+    """The trajectory LSTM's input weight split by input (v_t | a_{t-1}) and its bias, in one dtype."""
+
+    w_v: torch.Tensor
+    w_a: torch.Tensor
+    bias: torch.Tensor
 
 
 class TrajectoryCell(nn.Module):
@@ -217,21 +236,27 @@ class TrajectoryCell(nn.Module):
         z = torch.zeros(batch, self.hidden, device=device)
         return z, z.clone()
 
+    def split_weights(self, dtype: torch.dtype) -> CellWeights:
+        """The LSTM's input weight split into its v_t and a_{t-1} columns, in `dtype`. Split once per
+        rollout or sequence: autocast does not cache casts of a slice, and each slice's backward builds
+        a full-size gradient."""
+        d = self.input_dim
+        w = self.lstm.weight_ih
+        return CellWeights(w[:, :d].to(dtype), w[:, d:].to(dtype), self.lstm.bias_ih.to(dtype))
+
     def sequence(self, panoramas: torch.Tensor, prev_actions: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor],
-                 active: torch.Tensor | None = None
+                 active: torch.Tensor | None = None, weights: CellWeights | None = None
                  ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """panoramas [B, T, 36, D+128], prev_actions [B, T, D+128] (a_{t-1}) -> (v_t [B, T, D+128],
         h_t [B, T, H], the final state). Where `active` [B, T] is False the state is carried over
-        unchanged (finished trajectories); h_t is still reported there."""
-        d = self.input_dim
+        unchanged (finished trajectories); h_t is still reported there. `weights`: `split_weights`,
+        when the caller runs many sequences (one step each) with the same parameters."""
         dtype = compute_dtype(panoramas)
+        w_v, w_a, bias = weights if weights is not None else self.split_weights(dtype)
         # Per-step pieces come from unbind, whose backward stacks the steps' gradients once (indexing
-        # [:, i] would build and add a full-size gradient per step), and the input weight is split and
-        # cast once per sequence (autocast does not cache casts of a slice).
+        # [:, i] would build and add a full-size gradient per step).
         keys = self.history_attention.w_x(panoramas).unbind(1)  # T x [B, 36, A]
-        w_v = self.lstm.weight_ih[:, :d].to(dtype)
-        prev_gates = F.linear(prev_actions.to(dtype), self.lstm.weight_ih[:, d:].to(dtype),
-                              self.lstm.bias_ih.to(dtype)).unbind(1)  # T x [B, 4H]
+        prev_gates = F.linear(prev_actions.to(dtype), w_a, bias).unbind(1)  # T x [B, 4H]
         h, c = state
         v_all, h_all = [], []
         for i, pano in enumerate(panoramas.unbind(1)):
@@ -275,16 +300,17 @@ class Navigator(nn.Module):
         return self.trajectory.init_state(batch, device)
 
     def step(self, instruction: EncodedInstruction, panorama: torch.Tensor, candidates: torch.Tensor,
-             cand_mask: torch.Tensor, prev_action: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor]
-             ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
-        """One decision. panorama [B, 36, D+128], candidates [B, K, D+128] (0 = STOP) -> logits [B, K] (fp32)."""
+             cand_mask: torch.Tensor, prev_action: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor],
+             weights: CellWeights | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """One decision. panorama [B, 36, D+128], candidates [B, K, D+128] (0 = STOP) -> logits [B, K] (fp32).
+        A rollout passes `weights` (`self.trajectory.split_weights`) to split the LSTM weight once."""
         logits, state = self.decide_sequence(instruction, panorama[:, None], candidates[:, None], cand_mask[:, None],
-                                             prev_action[:, None], state)
+                                             prev_action[:, None], state, weights)
         return logits[:, 0], state
 
     def decide_sequence(self, instruction: EncodedInstruction, panoramas: torch.Tensor, candidates: torch.Tensor,
                         cand_mask: torch.Tensor, prev_actions: torch.Tensor,
-                        state: tuple[torch.Tensor, torch.Tensor] | None = None
+                        state: tuple[torch.Tensor, torch.Tensor] | None = None, weights: CellWeights | None = None
                         ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """T decisions whose previous actions are known in advance: panoramas [B, T, 36, D+128],
         candidates [B, T, K, D+128], cand_mask [B, T, K], prev_actions [B, T, D+128] (a_{t-1}; zeros at
@@ -296,7 +322,7 @@ class Navigator(nn.Module):
         pano = self.drop(panoramas.to(dtype))
         state = state if state is not None else self.init_state(b, panoramas.device)
         h_start = state[0]
-        v_t, h_t, state = self.trajectory.sequence(pano, prev_actions, state)  # the only recurrence
+        v_t, h_t, state = self.trajectory.sequence(pano, prev_actions, state, weights=weights)  # the only recurrence
         if self.cfg.cross_modal:
             c_text, _ = self.text_attention(self.drop(h_t), words, word_mask, keys=text_keys)  # [B, T, H]
             c_vis, _ = self.visual_attention(c_text.reshape(b * t, -1), pano.reshape(b * t, views, d))

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .conventions import STOP
+from .conventions import EVAL_CHUNK, STOP
 from .env import BatchObservation, PanoramicEnv
 from .model import EncodedInstruction, Navigator, autocast, compute_dtype
 from .vocabulary import Vocabulary
@@ -74,10 +74,27 @@ class NavigatorAgent:
         tokens, lengths = self.vocab.batch(instructions)
         return self.policy.encode(torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
 
+    def rollout_all(self, env: PanoramicEnv, episodes: list, mode: str = "greedy",
+                    generator: torch.Generator | None = None, chunk: int = EVAL_CHUNK) -> list[dict]:
+        """The R2R results of every episode, in the given order (evaluation). Episodes run in chunks of
+        similar instruction length, so each chunk's padding, and with it the instruction LSTM's and the
+        textual attention's work, follows its own longest instruction."""
+        lengths = [len(self.vocab.encode(e.instruction)) for e in episodes]
+        order = sorted(range(len(episodes)), key=lambda i: lengths[i])
+        results: list[dict] = [{}] * len(episodes)
+        for start in range(0, len(order), chunk):
+            picked = order[start:start + chunk]
+            ro = self.rollout(env, [episodes[i] for i in picked], mode, generator=generator)
+            for i, result in zip(picked, ro.results):
+                results[i] = result
+        return results
+
     def rollout(self, env: PanoramicEnv, episodes: list, mode: str = "greedy",
                 replay: list[list[int]] | None = None, generator: torch.Generator | None = None,
                 record_critic: bool = False) -> Rollout:
-        """Run `episodes` to their end; the forward pass runs in `precision` (backward outside it)."""
+        """Run `episodes` to their end; the forward pass runs in `precision` (backward outside it).
+        Greedy and sampled rollouts decide step by step and drop finished episodes from the batch the
+        navigator runs on; teacher forcing and replay decide all steps at once."""
         with autocast(self.device, self.precision):
             return self._rollout(env, episodes, mode, replay, generator, record_critic)
 
@@ -85,49 +102,57 @@ class NavigatorAgent:
                  generator: torch.Generator | None, record_critic: bool) -> Rollout:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
-        if mode in ("teacher", "replay") and not record_critic:
-            return self._rollout_known_actions(env, episodes, mode, replay)
+        if mode in ("teacher", "replay"):
+            return self._rollout_known_actions(env, episodes, mode, replay, record_critic)
         obs = env.reset(episodes)
         instruction = self.encode([e.instruction for e in episodes])
         dtype = compute_dtype(instruction.words)
+        weights = self.policy.trajectory.split_weights(dtype)  # once per rollout, not per step
         b = len(episodes)
+        rows = None  # the batch rows the navigator still decides for (None: all)
+        # Without gradients, finished episodes leave the batch once a quarter of it has finished
+        # (evaluation +13 %, measured); with gradients the gathers' backward costs more than it saves.
+        compact = not torch.is_grad_enabled()
         state = self.policy.init_state(b, self.device)
-        prev = torch.zeros(b, self.policy.cfg.input_dim, device=self.device)
+        prev = torch.zeros(b, self.policy.cfg.input_dim, dtype=dtype, device=self.device)
         out = Rollout()
-        for t in range(env.max_steps + 1):
+        for _ in range(env.max_steps + 1):
             active = ~obs.done
+            if compact:
+                running = torch.from_numpy(active).to(self.device)
+                running = running if rows is None else running[rows]
+                if int(running.sum()) <= 0.75 * len(running):  # drop finished episodes from the batch
+                    rows = running.nonzero().squeeze(1) if rows is None else rows[running]
+                    state, prev = (state[0][running], state[1][running]), prev[running]
+                    instruction = EncodedInstruction(*(x[running] for x in instruction))
             pano, cand, mask = observation_tensors(obs, self.device, dtype)
-            logits, state = self.policy.step(instruction, pano, cand, mask, prev, state)
+            sub = (pano, cand, mask) if rows is None else (pano[rows], cand[rows], mask[rows])
+            logits, state = self.policy.step(instruction, *sub, prev, state, weights)
             logp = torch.log_softmax(logits, 1)
-            if mode == "teacher":
-                target = torch.from_numpy(np.where(active, obs.teacher, STOP)).to(self.device)
-                if (obs.teacher[active] < 0).any():
-                    raise ValueError("teacher forcing needs episodes with goals")
-                action = target
-            elif mode == "replay":
-                seq = [r[t] if t < len(r) else STOP for r in replay]
-                target = action = torch.tensor(seq, device=self.device)
-            elif mode == "sample":
-                action = torch.multinomial(logp.exp(), 1, generator=generator).squeeze(1)
-                target = None
+            if mode == "sample":
+                choice = torch.multinomial(logp.exp(), 1, generator=generator).squeeze(1)
             else:
-                action = logits.argmax(1)
-                target = None
-            taken = logp.gather(1, action[:, None]).squeeze(1)
+                choice = logits.argmax(1)
+            taken = logp.gather(1, choice[:, None]).squeeze(1)
+            entropy = -(logp.exp() * logp.masked_fill(~sub[2], 0)).sum(1)
+            if rows is not None:  # back to the whole batch (0 for finished episodes: the losses mask them)
+                full = torch.zeros(b, device=self.device)
+                taken, entropy = full.index_copy(0, rows, taken), full.index_copy(0, rows, entropy)
+                action = torch.zeros(b, dtype=torch.long, device=self.device).index_copy(0, rows, choice)
+            else:
+                action = choice
             out.log_prob.append(taken)
-            if target is not None:
-                out.target_nll.append(-logp.gather(1, target[:, None]).squeeze(1))
-            probs = logp.exp()
-            out.entropy.append(-(probs * logp.masked_fill(~mask, 0)).sum(1))
+            out.entropy.append(entropy)
             out.active.append(active)
-            act_np = action.detach().cpu().numpy()
+            act_np = np.where(active, action.cpu().numpy(), STOP)
             out.actions.append(act_np)
             out.distance.append(obs.distance.copy())
-            prev = cand[torch.arange(b), action]  # a_{t-1} for the next step: the chosen candidate (zeros for STOP)
+            prev = sub[1][torch.arange(len(choice), device=self.device), choice]  # a_{t-1}: the chosen candidate
             if record_critic:
                 out.critic_panoramas.append(pano.detach())
-                out.critic_actions.append(prev.detach())
-            obs = env.step(np.where(active, act_np, STOP))
+                out.critic_actions.append(cand[torch.arange(b, device=self.device),
+                                               torch.from_numpy(act_np).to(self.device)].detach())
+            obs = env.step(act_np)
             if env.all_done:
                 break
         out.final_distance = obs.distance.copy()
@@ -135,7 +160,7 @@ class NavigatorAgent:
         return out
 
     def _rollout_known_actions(self, env: PanoramicEnv, episodes: list, mode: str,
-                               replay: list[list[int]] | None) -> Rollout:
+                               replay: list[list[int]] | None, record_critic: bool = False) -> Rollout:
         """Teacher forcing or replay: the actions do not depend on the policy, so the environment is
         walked first and the navigator then decides all steps in one `decide_sequence` call (the same
         decisions, batched over time)."""
@@ -190,6 +215,9 @@ class NavigatorAgent:
             out.active.append(active[i])
             out.actions.append(actions[i])
             out.distance.append(distance[i])
+            if record_critic:
+                out.critic_panoramas.append(pano[:, i].detach())
+                out.critic_actions.append(cand[rows, i, act_t[:, i]].detach())
         out.final_distance = obs.distance.copy()
         out.results = env.results()
         return out

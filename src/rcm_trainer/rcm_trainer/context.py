@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 from rcm_core.checkpoint import load_model, save_checkpoint
-from rcm_core.conventions import EVAL_CHUNK, SPLITS
+from rcm_core.conventions import SPLITS
 from rcm_core.critic import CriticConfig, MatchingCritic
 from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.env import PanoramicEnv
@@ -138,8 +138,7 @@ class Context:
         model.eval()
         gen = torch.Generator().manual_seed(self.cfg.common.seed)
         with torch.no_grad():
-            for i in range(0, len(eps), EVAL_CHUNK):
-                results += agent.rollout(self.env, eps[i:i + EVAL_CHUNK], mode, generator=gen).results
+            results = agent.rollout_all(self.env, eps, mode, generator=gen)
         model.train(was_training)
         if episodes is not None:
             return {}, results
