@@ -22,7 +22,7 @@ SUCCESS_DISTANCE = 3.0  # metres: R2R's success radius (graph distance to the go
 MAX_FEATURE_DIM = 16384  # bound on D read from input: 36 x 16384 float32 = 2.4 MB per panorama
 
 # --- batching -------------------------------------------------------------------------------------
-EVAL_CHUNK = 128  # episodes per batched rollout when evaluating or scoring a whole split
+EVAL_CHUNK = 256  # episodes per batched rollout when evaluating or scoring a whole split (256: +8 % over 128)
 
 # --- model sizes (the paper's appendix values) ------------------------------------------------------
 EMBEDDING_DIM = 300
