@@ -21,13 +21,14 @@ from pathlib import Path
 
 import torch
 from rcm_core.conventions import EVAL_CHUNK
-from rcm_trainer.config import load_config
 from rcm_trainer.context import Context, batches
 from rcm_trainer.critic_stage import critic_scores
 from rcm_trainer.reinforce import advantages, reinforce_loss
 from rcm_trainer.supervised import sl_loss
 from rcm_world.generate import PRESETS, generate
 from torch.utils.flop_counter import FlopCounterMode
+
+from rcm_trainer.config import load_config
 
 # (m, k, n) of the trainer's big matmuls: panorama keys, textual keys, the LSTM cell's input projection
 SHAPES = ((2304, 640, 256), (4096, 512, 512), (1024, 1280, 2048), (2048, 2048, 2048))
