@@ -365,3 +365,11 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     assert "| RCM | " in first and "| + beam search | " in first
     main(argv)  # resumes: every seed from its summary.json
     assert (tmp_path / "results" / "tables.md").read_text() == first
+
+
+def test_shipped_train_yaml_lists_the_defaults() -> None:
+    import yaml
+    from rcm_trainer.config import TrainConfig
+
+    path = Path(__file__).resolve().parents[1] / "src" / "rcm_trainer" / "config" / "train.yaml"
+    assert yaml.safe_load(path.read_text()) == TrainConfig().to_dict()

@@ -5,6 +5,7 @@ common:
   seed: 0
   device: auto
   threads: 2
+  precision: auto
   batch_size: 64
   max_steps: 10
   min_word_count: 5
