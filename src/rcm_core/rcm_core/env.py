@@ -31,6 +31,7 @@ class Candidates:
     heading: np.ndarray  # [n] absolute heading of the direction
     elevation: np.ndarray  # [n] absolute elevation
     image: np.ndarray  # [n, D] image feature of the closest view
+    ids: list[str]  # [n] neighbour viewpoint ids
 
 
 @dataclass
@@ -97,6 +98,7 @@ class PanoramicEnv:
         self.max_steps = max_steps
         self.dim = dataset.feature_dim
         self._cands: dict[tuple[str, int], Candidates] = {}
+        self._goal_cache: dict[tuple[str, int, str], tuple[int, float]] = {}
         self.states: list[EpisodeState] = []
 
     def candidates(self, scan: str, node: int) -> Candidates:
@@ -111,7 +113,7 @@ class PanoramicEnv:
             elev = np.array([e for _, e in dirs], dtype=np.float64)
             views = np.array([closest_view(h, e) for h, e in dirs], dtype=np.int64)
             self._cands[key] = Candidates(row, nodes, views, heading, elev, pano[views] if len(views) else
-                                          np.zeros((0, self.dim), np.float32))
+                                          np.zeros((0, self.dim), np.float32), [g.ids[j] for j in nodes])
         return self._cands[key]
 
     # ------------------------------------------------------------ episodes
@@ -164,14 +166,23 @@ class PanoramicEnv:
 
     # -------------------------------------------------------- observation
     def teacher_action(self, st: EpisodeState) -> int:
+        return self._towards_goal(st)[0]
+
+    def _towards_goal(self, st: EpisodeState) -> tuple[int, float]:
+        """(teacher action, graph distance to the goal) of a state; (-1, nan) without a goal. Cached
+        per (scan, viewpoint, goal): both are fixed properties of the graph."""
         goal = st.episode.goal
         if goal is None:
-            return -1
-        g = self.dataset.graph(st.episode.scan)
-        hop = g.next_hop(st.node, g.index[goal])
-        if hop == st.node:
-            return STOP
-        return int(np.flatnonzero(self.candidates(st.episode.scan, st.node).nodes == hop)[0]) + 1
+            return -1, float("nan")
+        key = (st.episode.scan, st.node, goal)
+        if key not in self._goal_cache:
+            g = self.dataset.graph(st.episode.scan)
+            target = g.index[goal]
+            hop = g.next_hop(st.node, target)
+            action = STOP if hop == st.node else \
+                int(np.flatnonzero(self.candidates(st.episode.scan, st.node).nodes == hop)[0]) + 1
+            self._goal_cache[key] = (action, float(g.distances[st.node, target]))
+        return self._goal_cache[key]
 
     def observe(self) -> BatchObservation:
         """The batch's observation, assembled with one gather for the panoramas and one vectorised
@@ -189,15 +200,10 @@ class PanoramicEnv:
             np.concatenate([c.heading for c in cand_list]) - heading[item],
             np.concatenate([c.elevation for c in cand_list]) - elevation[item])], axis=1)
         feat, mask = stack_candidates(np.split(flat, np.cumsum(counts)[:-1]), input_dim(self.dim))
-        teacher = np.empty(b, np.int64)
-        dist = np.full(b, np.nan)
-        ids = []
-        for i, (st, c) in enumerate(zip(self.states, cand_list)):
-            g = self.dataset.graph(st.episode.scan)
-            ids.append([g.ids[j] for j in c.nodes])
-            teacher[i] = self.teacher_action(st)
-            if st.episode.goal is not None:
-                dist[i] = g.distances[st.node, g.index[st.episode.goal]]
+        towards = [self._towards_goal(st) for st in self.states]
+        teacher = np.array([a for a, _ in towards], np.int64)
+        dist = np.array([d for _, d in towards], np.float64)
+        ids = [c.ids for c in cand_list]
         return BatchObservation(
             viewpoint=[st.trajectory[-1][0] for st in self.states], heading=heading, elevation=elevation,
             panorama=pano, view_orient=orient, cand_feat=feat, cand_mask=mask, cand_viewpoint=ids,

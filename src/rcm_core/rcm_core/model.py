@@ -176,8 +176,8 @@ class InstructionEncoder(nn.Module):
 
 
 def lstm_by_length(lstm: nn.LSTM, x: torch.Tensor, lengths: torch.Tensor, segments: int = 4) -> torch.Tensor:
-    """A batch-first one-layer LSTM over padded sequences x [B, L, E] -> outputs [B, L, H] (zeros after
-    each sequence's end). A forward LSTM's outputs at the valid positions do not depend on what
+    """A batch-first one-layer LSTM over padded sequences x [B, L, E] -> outputs [B, L, H] (unspecified
+    after each sequence's end: callers mask them). A forward LSTM's outputs at the valid positions do not depend on what
     follows, so the run is cut in time at the batch's length quartiles and each later segment runs only
     the sequences still going, from their state: the cost follows the lengths, not B x the longest.
     (`pack_padded_sequence` does the same per time step, but its backward fills a full-size zero
@@ -186,7 +186,7 @@ def lstm_by_length(lstm: nn.LSTM, x: torch.Tensor, lengths: torch.Tensor, segmen
     lengths = lengths.to(x.device)
     order = torch.argsort(lengths, descending=True, stable=True)
     sorted_len = lengths[order].tolist()
-    xs = x[order]
+    xs = x.index_select(0, order)  # index_select: its backward is a cheap index_add
     cuts = sorted({int(sorted_len[min(b - 1, (b * q) // segments)]) for q in range(1, segments)} | {0})
     cuts = [c for c in cuts if c < length] + [length]
     work = sum((end - start) * sum(1 for n_tok in sorted_len if n_tok > start) for start, end in zip(cuts, cuts[1:]))
@@ -204,9 +204,7 @@ def lstm_by_length(lstm: nn.LSTM, x: torch.Tensor, lengths: torch.Tensor, segmen
         out, state = lstm(seg, state)
         out = out[:n]
         pieces.append(F.pad(out, (0, 0, 0, 0, 0, b - n)))  # rows of finished sequences: zeros
-    out = torch.cat(pieces, 1)
-    out = out * (torch.arange(length, device=x.device)[None, :] < lengths[order][:, None])[..., None]
-    return out[torch.argsort(order)]
+    return torch.cat(pieces, 1).index_select(0, torch.argsort(order))
 
 
 class CellWeights(NamedTuple):
