@@ -369,6 +369,7 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
 
 def test_shipped_train_yaml_lists_the_defaults() -> None:
     import yaml
+
     from rcm_trainer.config import TrainConfig
 
     path = Path(__file__).resolve().parents[1] / "src" / "rcm_trainer" / "config" / "train.yaml"
