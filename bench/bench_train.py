@@ -1,5 +1,6 @@
 """Benchmark of training throughput, in one run: episodes per second of the supervised stage, the RL
-stage (sampling, critic scores, loss, update) and greedy evaluation, at D = the default world's and
+stage (sampling, critic scores, loss, update) and greedy evaluation of val_unseen (the shipped
+navigator where its D fits, else an untrained one), at D = the default world's and
 D = 2048, in each precision; the achieved GFLOP/s as a fraction of this machine's fp32 and bf16
 matmul rates, measured in the same run on the trainer's own matmul shapes. Prints, writes JSON.
 
@@ -20,7 +21,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
-from rcm_core.conventions import EVAL_CHUNK
+from rcm_core.checkpoint import read_checkpoint
 from rcm_trainer.context import Context, batches
 from rcm_trainer.critic_stage import critic_scores
 from rcm_trainer.reinforce import advantages, reinforce_loss
@@ -30,6 +31,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from rcm_trainer.config import load_config
 
+SHIPPED = Path(__file__).resolve().parents[1] / "src/rcm_navigator_node/rcm_navigator_node/assets/navigator_default.pt"
 # (m, k, n) of the trainer's big matmuls: panorama keys, textual keys, the LSTM cell's input projection
 SHAPES = ((2304, 640, 256), (4096, 512, 512), (1024, 1280, 2048), (2048, 2048, 2048))
 
@@ -91,20 +93,28 @@ def bench(data: Path, out: Path, iterations: int, precision: str, batch: int) ->
         opt.step()
 
     split = ctx.dataset.splits["val_unseen"]
+    # Greedy evaluation of a trained navigator where one fits (an untrained one stops early at random,
+    # which would flatter the figure): the shipped checkpoint was trained on the default world.
+    evaluated, eval_model = nav, "untrained"
+    if SHIPPED.is_file() and read_checkpoint(SHIPPED, "navigator")["feature_dim"] == ctx.dataset.feature_dim:
+        evaluated, eval_model = ctx.load_navigator(SHIPPED).float(), "shipped navigator"
+    eval_agent = ctx.agent(evaluated)
+    steps: list[float] = []
 
     def eval_split() -> None:
-        nav.eval()
+        evaluated.eval()
         with torch.no_grad():
-            for i in range(0, len(split), EVAL_CHUNK):
-                agent.rollout(ctx.env, split[i:i + EVAL_CHUNK], "greedy")
-        nav.train()
+            results = eval_agent.rollout_all(ctx.env, split, "greedy")
+        steps.append(sum(len(r["trajectory"]) - 1 for r in results) / len(results))
 
-    result = {"feature_dim": ctx.dataset.feature_dim, "precision": ctx.precision, "batch": batch}
+    result = {"feature_dim": ctx.dataset.feature_dim, "precision": ctx.precision, "batch": batch,
+              "eval_model": eval_model}
     for name, step, episodes in (("supervised", sl_step, batch), ("rl", rl_step, batch),
                                  ("greedy_eval", eval_split, len(split))):
         seconds, gflop = _timed(step, iterations if name != "greedy_eval" else max(2, iterations // 2))
         result[name] = {"episodes_per_s": episodes / seconds, "seconds_median": seconds, "episodes": episodes,
                         "gflop": gflop, "achieved_gflops": gflop / seconds}
+    result["greedy_eval"]["mean_moves_per_episode"] = steps[-1]
     return result
 
 
@@ -112,7 +122,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path("data/default"))
     ap.add_argument("--out", type=Path, default=Path("bench/out/train.json"))
-    ap.add_argument("--iterations", type=int, default=7)
+    ap.add_argument("--iterations", type=int, default=10)
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--precisions", nargs="+", default=["fp32", "bf16"])
     ap.add_argument("--skip-2048", action="store_true", help="only the default world's D")
