@@ -52,7 +52,8 @@ class BatchObservation:
     viewpoint: list[str]
     heading: np.ndarray  # [B]
     elevation: np.ndarray  # [B]
-    panorama: np.ndarray  # [B, 36, D]
+    table: np.ndarray  # [N, 36, D] the feature table the panoramas are rows of (the dataset's, shared)
+    rows: np.ndarray  # [B] each agent's panorama: table[rows[i]]
     view_orient: np.ndarray  # [B, 36, 128] orientation of each view relative to the agent
     cand_feat: np.ndarray  # [B, K, D + 128]; row 0 = STOP (zeros)
     cand_mask: np.ndarray  # [B, K] bool
@@ -60,6 +61,11 @@ class BatchObservation:
     teacher: np.ndarray  # [B] candidate index of the next shortest-path step (STOP at the goal); -1 without goal
     distance: np.ndarray  # [B] graph distance to the goal (nan without goal)
     done: np.ndarray  # [B] bool
+
+    @property
+    def panorama(self) -> np.ndarray:
+        """[B, 36, D] (a copy: `observation_tensors` gathers from the table without it)."""
+        return self.table[self.rows]
 
     @classmethod
     def single(cls, panorama: np.ndarray, heading: float, elevation: float, candidates: list[np.ndarray],
@@ -70,8 +76,8 @@ class BatchObservation:
         neighbours = np.asarray(candidates, np.float32).reshape(len(candidates), width)
         feat, mask = stack_candidates([neighbours], width)
         return cls([viewpoint], np.array([heading]), np.array([elevation]), panorama[None].astype(np.float32),
-                   view_orientation(heading, elevation)[None], feat, mask, [list(cand_viewpoint)],
-                   np.array([-1]), np.array([np.nan]), np.array([False]))
+                   np.zeros(1, np.int64), view_orientation(heading, elevation)[None], feat, mask,
+                   [list(cand_viewpoint)], np.array([-1]), np.array([np.nan]), np.array([False]))
 
 
 def stack_candidates(neighbours: list[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -185,13 +191,13 @@ class PanoramicEnv:
         return self._goal_cache[key]
 
     def observe(self) -> BatchObservation:
-        """The batch's observation, assembled with one gather for the panoramas and one vectorised
+        """The batch's observation: the panoramas by their rows of the feature table, and one vectorised
         orientation computation each for the views and for all candidates of the batch."""
         b = len(self.states)
         cand_list = [self.candidates(st.episode.scan, st.node) for st in self.states]
         heading = np.array([st.heading for st in self.states])
         elevation = np.array([st.elevation for st in self.states])
-        pano = self.dataset.features[np.array([c.row for c in cand_list], np.int64)]  # [B, 36, D]
+        rows = np.array([c.row for c in cand_list], np.int64)
         orient = orientation_feature(VIEW_HEADINGS[None, :] - heading[:, None],
                                      VIEW_ELEVATIONS[None, :] - elevation[:, None])  # [B, 36, 128]
         counts = np.array([len(c.nodes) for c in cand_list], np.int64)
@@ -206,5 +212,5 @@ class PanoramicEnv:
         ids = [c.ids for c in cand_list]
         return BatchObservation(
             viewpoint=[st.trajectory[-1][0] for st in self.states], heading=heading, elevation=elevation,
-            panorama=pano, view_orient=orient, cand_feat=feat, cand_mask=mask, cand_viewpoint=ids,
-            teacher=teacher, distance=dist, done=np.array([st.done for st in self.states], bool))
+            table=self.dataset.features, rows=rows, view_orient=orient, cand_feat=feat, cand_mask=mask,
+            cand_viewpoint=ids, teacher=teacher, distance=dist, done=np.array([st.done for st in self.states], bool))

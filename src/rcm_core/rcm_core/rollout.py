@@ -6,6 +6,7 @@ for the matching critic.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,15 +20,36 @@ from .vocabulary import Vocabulary
 MODES = ("teacher", "sample", "greedy", "replay")
 
 
+_TABLES: dict[tuple[int, torch.dtype], tuple[weakref.ref, torch.Tensor]] = {}
+
+
+def feature_table(table: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
+    """The feature table as a torch tensor in `dtype`: shared with numpy in fp32; a dataset's table
+    (more than one row) is converted once per dtype and cached while the table lives, so a batch's
+    panoramas are one gather of half the bytes in bf16."""
+    if dtype == torch.float32:
+        return torch.from_numpy(table)
+    if len(table) <= 1:
+        return torch.from_numpy(table).to(dtype)
+    key = (id(table), dtype)
+    hit = _TABLES.get(key)
+    if hit is None or hit[0]() is not table:
+        for stale in [k for k, (ref, _) in _TABLES.items() if ref() is None]:
+            del _TABLES[stale]
+        hit = _TABLES[key] = (weakref.ref(table), torch.from_numpy(table).to(dtype))
+    return hit[1]
+
+
 def observation_tensors(obs: BatchObservation, device: torch.device, dtype: torch.dtype = torch.float32,
                         out: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The navigator's inputs from an observation, for the trainer's rollouts and the node's decider alike:
     (panorama with view orientation [B, 36, D+128], candidates [B, K, D+128], candidate mask [B, K]),
     the features in `dtype` (the matmuls' dtype: each is converted once, on the way in); the panorama
     is written into `out` [B, 36, D+128] when given (a slice of a sequence buffer)."""
-    b, views, d = obs.panorama.shape
-    pano = torch.empty(b, views, d + obs.view_orient.shape[2], dtype=dtype) if out is None else out
-    pano[:, :, :d] = torch.from_numpy(obs.panorama)
+    b, views, orient = obs.view_orient.shape
+    d = obs.table.shape[2]
+    pano = torch.empty(b, views, d + orient, dtype=dtype) if out is None else out
+    pano[:, :, :d] = feature_table(obs.table, dtype).index_select(0, torch.from_numpy(obs.rows))
     pano[:, :, d:] = torch.from_numpy(obs.view_orient)
     cand = torch.from_numpy(obs.cand_feat).to(dtype)
     return pano.to(device), cand.to(device), torch.from_numpy(obs.cand_mask).to(device)
@@ -188,7 +210,7 @@ class NavigatorAgent:
         steps = len(seen)
         k = max(o.cand_feat.shape[1] for o in seen)
         width = seen[0].cand_feat.shape[2]
-        pano = torch.empty(b, steps, *seen[0].panorama.shape[1:2], width, dtype=dtype)  # [B, T, 36, F]
+        pano = torch.empty(b, steps, seen[0].view_orient.shape[1], width, dtype=dtype)  # [B, T, 36, F]
         for i, o in enumerate(seen):
             observation_tensors(o, self.device, dtype, out=pano[:, i])
         pano = pano.to(self.device)
