@@ -363,6 +363,12 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
         assert (tmp_path / "results" / png).stat().st_size > 10_000, png
     first = (tmp_path / "results" / "tables.md").read_text()
     assert "| RCM | " in first and "| + beam search | " in first
+    assert "## Language use" in first
+    for row in ("RCM", "Speaker-Follower", "RCM + SIL (unseen)"):
+        for summary in tables["per_seed"]:
+            figures = summary["language"][row]["val_unseen"]
+            assert all(0.0 <= figures[k] <= 1.0 for k in ("sr_own", "sr_other_path", "sr_no_vision",
+                                                           "paths_one_trajectory")), (row, figures)
     main(argv)  # resumes: every seed from its summary.json
     assert (tmp_path / "results" / "tables.md").read_text() == first
 

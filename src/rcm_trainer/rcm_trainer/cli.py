@@ -6,6 +6,7 @@
     rcm_train rl --init runs/x/sl.pt --critic C --save runs/x/rl.pt [--set rl.intrinsic=false]
     rcm_train sil --init runs/x/rl.pt --critic C --split train --save runs/x/sil.pt
     rcm_train evaluate --checkpoint runs/x/rl.pt --split val_unseen [--mode greedy|sample|beam --critic C]
+    rcm_train language --checkpoint runs/x/rl.pt [--splits val_seen val_unseen]   # does it read the words?
 
 Options shared by all: --config YAML, --set stage.key=value (repeatable), --data, --out, --seed,
 --device. Under `torchrun --nproc_per_node N` the stages train data-parallel (gloo on CPU, nccl on GPU).
@@ -69,6 +70,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("greedy", "sample", "beam"), default="greedy")
     p.add_argument("--critic", type=Path, help="needed for --mode beam")
     p.add_argument("--results-file", type=Path, help="write the trajectories (R2R submission format)")
+    p = add("language", "the language-use check of a navigator: own vs another path's instruction, no vision")
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--splits", nargs="+", default=["val_seen", "val_unseen"])
     p = sub.add_parser("export", help="store a checkpoint with float16 weights (what the nodes ship)")
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--kind", choices=("navigator", "critic"), required=True)
@@ -141,6 +145,16 @@ def _run(args: argparse.Namespace, cfg) -> int:
         result, info = train_sil(ctx, model, critic, "sil", args.split)
         ctx.save(args.save, "navigator", model, {"best_spl": result.best_score, **info})
         print(json.dumps({"best_spl": result.best_score, **info}))
+    elif args.command == "language":
+        from .language_use import language_use, navigator_walker
+        walker = navigator_walker(ctx.agent(ctx.load_navigator(args.checkpoint)))
+        figures = {s: language_use(walker, ctx.dataset, s, ctx.cfg.common.seed) for s in args.splits}
+        for s, f in figures.items():
+            print(f"{s}: SR own {100 * f['sr_own']:.1f} %, another path's instruction "
+                  f"{100 * f['sr_other_path']:.1f} %, no vision {100 * f['sr_no_vision']:.1f} %; "
+                  "paths with one trajectory "
+                  f"{100 * f['paths_one_trajectory']:.0f} %")
+        print(json.dumps(figures))
     elif args.command == "evaluate":
         model = ctx.load_navigator(args.checkpoint)
         if args.mode == "beam":

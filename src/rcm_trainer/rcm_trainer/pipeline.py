@@ -3,7 +3,8 @@
 Per seed: critic pre-training -> speaker augmentation -> supervised warm starts (reasoning navigator
 with augmentation; seq2seq with and without) -> RL (RCM; - intrinsic; - cross-modal reasoning)
 -> SIL (train; unseen on val_unseen; unseen on test). Every model is evaluated greedily on val_seen,
-val_unseen and test; the Speaker-Follower model also with critic-reranked beam search. A finished
+val_unseen and test; the Speaker-Follower model also with critic-reranked beam search; and every
+trained row gets the language-use check on val_seen and val_unseen (`language_use.py`). A finished
 stage is loaded from its checkpoint when the pipeline is run again (resumable), and a finished seed
 from its `summary.json` (delete that file to evaluate the seed's models again).
 """
@@ -25,11 +26,13 @@ from .beam_eval import beam_search
 from .config import TrainConfig
 from .context import Context
 from .critic_stage import pretrain_critic
+from .language_use import language_use, navigator_walker
 from .reinforce import train_rl
 from .sil import train_sil
 from .supervised import train_supervised
 
 EVAL_SPLITS = ("val_seen", "val_unseen", "test")
+LANGUAGE_SPLITS = ("val_seen", "val_unseen")
 ABLATION_ROWS = ("Speaker-Follower", "RCM + SIL (train)", "RCM", "- intrinsic reward", "- extrinsic reward (pure SL)",
                  "- cross-modal reasoning", "RCM + SIL (unseen)")
 COMPARISON_ROWS = ("Random", "seq2seq", "Speaker-Follower", "+ beam search", "RCM", "RCM + SIL (train)",
@@ -123,13 +126,19 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
     rows["RCM + SIL (unseen)"] = {"val_seen": ctx.evaluate_navigator(sil_val_unseen, "val_seen")[0],
                                   "val_unseen": ctx.evaluate_navigator(sil_val_unseen, "val_unseen")[0],
                                   "test": ctx.evaluate_navigator(sil_test, "test")[0]}
+    # does each trained row read its instruction? (own vs another path's instruction, no vision)
+    language = {row: {s: timed(f"eval language {row} {s}", lambda m=model, s=s: language_use(
+                          navigator_walker(ctx.agent(m)), ctx.dataset, s, seed)) for s in LANGUAGE_SPLITS}
+                for row, model in models.items()}
+    language["RCM + SIL (unseen)"] = {"val_unseen": language_use(navigator_walker(ctx.agent(sil_val_unseen)),
+                                                                 ctx.dataset, "val_unseen", seed)}
     rng = np.random.default_rng(seed)
     rows["Random"] = {s: evaluate(parse_results(None, run_random_walker(ctx.env, ctx.dataset.splits[s], rng)),
                                   ctx.dataset, s)[0] for s in EVAL_SPLITS}
     beam_results = timed("beam search test", lambda: beam_search(ctx, sl_s2s_aug, critic, ctx.dataset.splits["test"]))
     rows["+ beam search"] = {"test": evaluate(parse_results(None, beam_results), ctx.dataset, "test")[0]}
     (ctx.out / "beam_test_results.json").write_text(json.dumps(beam_results))
-    out = {"seed": seed, "rows": rows, "timings": timings, "stages": _jsonable(info)}
+    out = {"seed": seed, "rows": rows, "language": language, "timings": timings, "stages": _jsonable(info)}
     (ctx.out / "summary.json").write_text(json.dumps(out, indent=1))
     return out
 

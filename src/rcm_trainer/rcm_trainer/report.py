@@ -42,6 +42,27 @@ def table(agg: dict, rows: tuple[str, ...], splits: tuple[str, ...]) -> str:
     return "\n".join(lines)
 
 
+def language_table(seeds: list[dict]) -> str:
+    """Own-instruction SR next to another path's instruction and no vision, and the share of paths whose
+    instructions give one trajectory (%), mean ± std over the seeds that have the check."""
+    have = [s for s in seeds if "language" in s]
+    if not have:
+        return ""
+    splits = ("val_seen", "val_unseen")
+    names = (("sr_own", "SR own"), ("sr_other_path", "SR other path's instr."), ("sr_no_vision", "SR no vision"),
+             ("paths_one_trajectory", "paths: 1 trajectory"))
+    head = ["model"] + [f"{s} {name}" for s in splits for _, name in names]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in have[0]["language"]:
+        cells = [row]
+        for s in splits:
+            for key, _ in names:
+                vals = [x["language"][row][s][key] for x in have if s in x["language"].get(row, {})]
+                cells.append(_cell([float(np.mean(vals)), float(np.std(vals)), len(vals)], 100) if vals else "-")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 MIN_GAP = 0.01  # a seen/unseen SR gap below one point is no gap to shrink
 
 
@@ -93,6 +114,13 @@ def write_tables(seeds: list[dict], out: Path, commands: list[str]) -> dict:
             "viewpoint the search expands, as the paper does.", "", "## Findings of the paper, checked here", ""]
     for f in found:
         text.append(f"- {f['finding']}: **{'holds' if f['holds'] else 'does not hold'}** ({f['measured']})")
+    lang = language_table(seeds)
+    if lang:
+        text += ["", "## Language use (greedy, %)", "",
+                 "SR with each episode's own instruction, with the instruction of another path from the same house "
+                 "(same start, scored against the episode's own goal), and with the visual features zeroed; and the "
+                 "share of paths whose instructions all give one trajectory. A navigator that reads its instruction "
+                 "is well above the other-path column.", "", lang]
     text += ["", "## Model selection of the fine-tuning stages (validation SPL, %)", "",
              "Early stopping keeps the evaluated iteration with the best validation SPL; iteration 0 is the "
              "model the stage started from, so 'it 0' means the stage did not improve on it.", "",

@@ -1,0 +1,85 @@
+"""Does a navigator read its instruction? The language-use check run for every trained row.
+
+For one split, with one walker (anything that runs episodes in an environment and returns R2R
+results):
+- SR with each episode's own instruction;
+- SR when each episode is given the instruction of another path from the same house (same start and
+  heading, scored against its own goal): a walker that ignores the words scores the same;
+- SR with the visual features zeroed (panoramas and candidates keep only their orientation), the
+  unimodal "no vision" baseline of Thomason et al. (NAACL 2019, "Shifting the Baseline");
+- the share of paths whose instructions all give one trajectory.
+A navigator whose own-instruction SR is not clearly above its other-path SR is not using the language.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections import defaultdict
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from rcm_core.dataset import Episode, R2RDataset
+from rcm_core.env import PanoramicEnv
+from rcm_core.metrics import evaluate, parse_results
+from rcm_core.model import Navigator
+from rcm_core.rollout import NavigatorAgent
+
+Walker = Callable[[PanoramicEnv, list[Episode]], list[dict]]
+KEYS = ("sr_own", "sr_other_path", "sr_no_vision", "paths_one_trajectory")
+
+
+def other_path_instructions(episodes: list[Episode], rng: np.random.Generator) -> list[Episode]:
+    """Each episode with the instruction of a random episode of another path in the same house (kept
+    as is where its house has no other path)."""
+    by_scan: dict[str, list[Episode]] = defaultdict(list)
+    for e in episodes:
+        by_scan[e.scan].append(e)
+    out = []
+    for e in episodes:
+        others = [o for o in by_scan[e.scan] if o.path_id != e.path_id]
+        text = others[int(rng.integers(len(others)))].instruction if others else e.instruction
+        out.append(Episode(e.instr_id, e.path_id, e.scan, e.path, e.heading, text))
+    return out
+
+
+def without_vision(dataset: R2RDataset) -> R2RDataset:
+    """The same dataset (graphs, episodes) with every image feature zeroed."""
+    blind = copy.copy(dataset)
+    blind.features = np.zeros_like(dataset.features)
+    return blind
+
+
+def one_trajectory_share(results: list[dict]) -> float:
+    """The share of paths (instructions grouped by path id) whose trajectories are all the same."""
+    by_path: dict[str, set] = defaultdict(set)
+    for r in results:
+        by_path[r["instr_id"].rsplit("_", 1)[0]].add(tuple(t[0] for t in r["trajectory"]))
+    return float(np.mean([len(trajs) == 1 for trajs in by_path.values()])) if by_path else float("nan")
+
+
+def language_use(walk: Walker, dataset: R2RDataset, split: str, seed: int = 0) -> dict[str, float]:
+    """The four figures of the module docstring for `walk` on `split` (SR as fractions)."""
+    episodes = dataset.splits[split]
+
+    def success(results: list[dict]) -> float:
+        return evaluate(parse_results(None, results), dataset, split)[0]["success"]
+
+    own = walk(PanoramicEnv(dataset), episodes)
+    other = walk(PanoramicEnv(dataset), other_path_instructions(episodes, np.random.default_rng(seed)))
+    blind = walk(PanoramicEnv(without_vision(dataset)), episodes)
+    return {"sr_own": success(own), "sr_other_path": success(other), "sr_no_vision": success(blind),
+            "paths_one_trajectory": one_trajectory_share(own), "episodes": len(episodes)}
+
+
+def navigator_walker(agent: NavigatorAgent) -> Walker:
+    """Greedy decoding with `agent`'s navigator, in evaluation mode."""
+    def walk(env: PanoramicEnv, episodes: list[Episode]) -> list[dict]:
+        policy: Navigator = agent.policy
+        was = policy.training
+        policy.eval()
+        with torch.no_grad():
+            results = agent.rollout_all(env, episodes, "greedy")
+        policy.train(was)
+        return results
+    return walk

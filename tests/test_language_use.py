@@ -1,0 +1,99 @@
+"""The language-use check tells a walker that ignores the words from one that follows them.
+
+Two scripted walkers on the tiny world: one that ignores the instruction (five moves to the first
+candidate, then STOP) must score the same with another path's instruction as with its own, and give one
+trajectory per path; one that follows the instruction (it walks to the goal of the path the instruction
+was written for) must succeed with its own and mostly fail with another path's."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rcm_core.dataset import Episode, R2RDataset
+from rcm_core.env import PanoramicEnv
+from rcm_trainer.language_use import language_use, one_trajectory_share, other_path_instructions, without_vision
+
+
+@pytest.fixture(scope="module")
+def dataset(tiny_world: Path) -> R2RDataset:
+    return R2RDataset(tiny_world, ("train", "val_seen", "val_unseen", "test"))
+
+
+def language_blind(env: PanoramicEnv, episodes: list[Episode]) -> list[dict]:
+    obs = env.reset(episodes)
+    for _ in range(5):
+        obs = env.step(np.where(obs.cand_mask.sum(1) > 1, 1, 0))
+    env.step(np.zeros(len(episodes), np.int64))
+    return env.results()
+
+
+def follower(dataset: R2RDataset):
+    goal_of = {e.instruction: e.goal for split in dataset.splits.values() for e in split}
+
+    def walk(env: PanoramicEnv, episodes: list[Episode]) -> list[dict]:
+        # where the instruction leads: the goal of the path it describes, from this episode's start
+        targets = [Episode(e.instr_id, e.path_id, e.scan, (e.start, goal_of[e.instruction]), e.heading,
+                           e.instruction) for e in episodes]
+        obs = env.reset(targets)
+        while not env.all_done:
+            obs = env.step(np.where(obs.done, 0, obs.teacher))
+        return env.results()
+    return walk
+
+
+@pytest.mark.parametrize("split", ["val_seen", "val_unseen"])
+def test_a_walker_that_ignores_the_words_scores_the_same_with_any_instruction(dataset: R2RDataset,
+                                                                               split: str) -> None:
+    figures = language_use(language_blind, dataset, split)
+    assert figures["sr_own"] == figures["sr_other_path"]
+    assert figures["paths_one_trajectory"] == 1.0
+    assert figures["sr_no_vision"] == figures["sr_own"]  # it never looks either
+
+
+@pytest.mark.parametrize("split", ["val_seen", "val_unseen"])
+def test_a_walker_that_follows_the_words_needs_its_own_instruction(dataset: R2RDataset, split: str) -> None:
+    figures = language_use(follower(dataset), dataset, split)
+    assert figures["sr_own"] == 1.0
+    assert figures["sr_other_path"] <= 0.5, figures
+    assert figures["sr_no_vision"] == 1.0
+    # the three instructions of a path lead to the same goal, hence one trajectory per path
+    assert figures["paths_one_trajectory"] == 1.0
+
+
+def test_other_path_instructions_come_from_the_same_house_and_another_path(dataset: R2RDataset) -> None:
+    eps = dataset.splits["val_unseen"]
+    swapped = other_path_instructions(eps, np.random.default_rng(0))
+    by_text = {e.instruction: e for split in dataset.splits.values() for e in split}
+    for e, s in zip(eps, swapped):
+        source = by_text[s.instruction]
+        assert (s.instr_id, s.path, s.heading) == (e.instr_id, e.path, e.heading)
+        assert source.scan == e.scan and source.path_id != e.path_id
+
+
+def test_no_vision_zeroes_only_the_features(dataset: R2RDataset) -> None:
+    blind = without_vision(dataset)
+    assert not blind.features.any() and dataset.features.any()
+    assert blind.splits is dataset.splits and blind.graphs is dataset.graphs
+
+
+def test_one_trajectory_share_by_hand() -> None:
+    same = [[["a", 0, 0], ["b", 0, 0]]] * 2
+    results = [{"instr_id": "1_0", "trajectory": same[0]}, {"instr_id": "1_1", "trajectory": same[1]},
+               {"instr_id": "2_0", "trajectory": [["a", 0, 0]]}, {"instr_id": "2_1", "trajectory": [["c", 0, 0]]}]
+    assert one_trajectory_share(results) == 0.5
+
+
+def test_cli_language_check_prints_the_figures(tiny_world: Path, tiny_models: dict, tmp_path: Path) -> None:
+    import json
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-m", "rcm_trainer.cli", "language", "--checkpoint",
+                          str(tiny_models["navigator"]), "--data", str(tiny_world), "--out", str(tmp_path),
+                          "--set", "common.progress=false", "--splits", "val_unseen"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    figures = json.loads(run.stdout.strip().splitlines()[-1])["val_unseen"]
+    assert "another path's instruction" in run.stdout and figures["episodes"] > 0
