@@ -391,3 +391,26 @@ def test_beam_mode_without_a_critic_ranks_by_the_navigator(tiny_world: Path, tin
     assert [e["status"] in ("stopped", "step_limit") for e in eps] == [True, True]
     log = nav.output()
     assert log.count("no score_trajectory service") == 2 and log.count("(without the critic)") == 2
+
+
+def test_beam_mode_waits_for_a_critic_that_starts_late(tiny_world: Path, tiny_models: dict, tmp_path: Path,
+                                                       domain_id: int) -> None:
+    """The critic's service may be discovered after the first observation (it once lost the first episodes'
+    re-ranking under load): the navigator waits for it within critic_timeout_s instead of ranking without it."""
+    stack = Stack(domain_id, tmp_path / "logs")
+    try:
+        nav = stack.start("navigator", {"checkpoint": str(tiny_models["navigator"]), "decision_mode": "beam",
+                                        "map_data_dir": str(tiny_world), "map_split": "val_unseen",
+                                        "critic_timeout_s": 30.0})
+        sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "num_episodes": 2,
+                                  "critic_timeout_s": 0.5, "move_timeout_s": 60.0, "exit_when_done": True,
+                                  "results_file": str(tmp_path / "r.json")})
+        # the first search is done and waits for the service: only now does the critic start
+        assert wait_for(lambda: "waiting up to" in nav.output(), 90), nav.output() + sim.output()
+        stack.start("critic", {"checkpoint": str(tiny_models["critic"])})
+        assert stack.wait("sim", 120) == 0, sim.output()
+    finally:
+        stack.stop_all()
+    log = nav.output()
+    assert log.count("beam: episode") == 2, log
+    assert "without the critic" not in log and "no score_trajectory service" not in log, log

@@ -100,20 +100,25 @@ class NavigatorNode(Node):
     # ------------------------------------------------------------- beam mode: the critic re-ranks
     def request_scores(self, request: ScoringRequest) -> None:
         """Ask the critic to score a search's hypotheses, unless that request is already in flight."""
-        if self.scoring is not None and self.scoring[2] is request:
+        if self.scoring is not None and self.scoring[2] is request and self.scoring[0] is not None:
             return
         if not self.scorer.service_is_ready():
-            self.status(f"beam: no {T.SCORE_SERVICE} service (is the critic running?); ranking by the "
-                        "navigator's log probability alone")
-            self.finish_plan(request, None)
+            # DDS may not have matched the critic's service yet: wait for it (within critic_timeout_s,
+            # checked by the timer) instead of ranking without it at once
+            if self.scoring is None or self.scoring[2] is not request:
+                self.scoring = (None, time.monotonic() + float(self.p["critic_timeout_s"]), request)
+                self.get_logger().info(f"beam: waiting up to {self.p['critic_timeout_s']} s for the "
+                                       f"{T.SCORE_SERVICE} service")
             return
+        deadline = self.scoring[1] if self.scoring is not None and self.scoring[2] is request else \
+            time.monotonic() + float(self.p["critic_timeout_s"])
         obs = request.observation
         srv_request = ScoreTrajectory.Request()
         srv_request.trajectories = [
             encode_trajectory(CompletedTrajectory(obs.episode, obs.instr_id, text, [obs.viewpoint], panos, acts))
             for panos, acts, text in request.items()]
         future = self.scorer.call_async(srv_request)
-        self.scoring = (future, time.monotonic() + float(self.p["critic_timeout_s"]), request)
+        self.scoring = (future, deadline, request)
         future.add_done_callback(self.on_scores)
 
     def on_scores(self, future) -> None:
@@ -134,12 +139,15 @@ class NavigatorNode(Node):
     def check_scoring(self) -> None:
         if self.scoring is None:
             return
-        request = self.scoring[2]
+        future, deadline, request = self.scoring
         if not self.decider.is_current(request):
             self.scoring = None
-        elif time.monotonic() > self.scoring[1]:
-            self.status(f"beam: no critic scores within {self.p['critic_timeout_s']} s; ranking by the "
-                        "navigator's log probability alone")
+        elif future is None and self.scorer.service_is_ready():
+            self.request_scores(request)  # the critic's service appeared: ask it now
+        elif time.monotonic() > deadline:
+            why = f"no {T.SCORE_SERVICE} service (is the critic running?)" if future is None else \
+                f"no critic scores within {self.p['critic_timeout_s']} s"
+            self.status(f"beam: {why}; ranking by the navigator's log probability alone")
             self.finish_plan(request, None)
 
     def finish_plan(self, request: ScoringRequest, speaker_log_probs) -> None:
