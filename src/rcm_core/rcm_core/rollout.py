@@ -17,6 +17,7 @@ from .env import BatchObservation, PanoramicEnv
 from .model import EncodedInstruction, Navigator, autocast, compute_dtype
 from .vocabulary import Vocabulary
 
+COMPACT_AT = 0.75  # without gradients, finished episodes leave the batch once this share of it still runs
 MODES = ("teacher", "sample", "greedy", "replay")
 
 
@@ -143,7 +144,7 @@ class NavigatorAgent:
             if compact:
                 running = torch.from_numpy(active).to(self.device)
                 running = running if rows is None else running[rows]
-                if int(running.sum()) <= 0.75 * len(running):  # drop finished episodes from the batch
+                if int(running.sum()) <= COMPACT_AT * len(running):  # drop finished episodes from the batch
                     rows = running.nonzero().squeeze(1) if rows is None else rows[running]
                     state, prev = (state[0][running], state[1][running]), prev[running]
                     instruction = EncodedInstruction(*(x[running] for x in instruction))
