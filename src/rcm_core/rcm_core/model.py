@@ -56,6 +56,21 @@ class NavigatorConfig:
 PRECISIONS = ("fp32", "bf16")
 
 
+def resolve_device(name: str) -> torch.device:
+    """A torch device that exists on this machine; ValueError (one line) otherwise."""
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise ValueError(f"device {name!r} is not a torch device (e.g. cpu, cuda, cuda:1)") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r}: no CUDA device on this machine (use cpu)")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise ValueError(f"device {name!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"device {name!r}: only cpu and cuda are supported")
+    return device
+
+
 def resolve_precision(name: str, device: torch.device | str) -> str:
     """`auto` -> bf16 where the hardware runs bf16 matmuls natively (CUDA with bf16 support, a CPU
     with AMX or AVX512-BF16), else fp32; `fp32` and `bf16` as given."""

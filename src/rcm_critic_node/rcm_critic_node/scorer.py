@@ -8,6 +8,7 @@ from pathlib import Path
 import torch
 from rcm_core.checkpoint import load_model
 from rcm_core.critic import CriticConfig, MatchingCritic, length_normalised
+from rcm_core.model import resolve_device
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "assets" / "critic_default.pt"
 
@@ -18,7 +19,7 @@ class TrajectoryScorer:
     def __init__(self, checkpoint: Path | None = None, device: str = "cpu") -> None:
         self.path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         model, self.vocab, blob = load_model(self.path, "critic", MatchingCritic, CriticConfig)
-        self.device = torch.device(device)
+        self.device = resolve_device(device)
         self.model = model.to(self.device).float().eval()
         self.feature_dim = int(blob["feature_dim"])
 

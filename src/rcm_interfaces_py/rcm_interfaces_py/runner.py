@@ -12,13 +12,42 @@ import sys
 from collections.abc import Callable
 
 
-def declare_parameters(node, parameters: dict[str, tuple[object, str]]) -> dict[str, object]:
-    """Declare each `name: (default, description)` on the node; return the values in effect."""
+class ParameterError(ValueError):
+    """A parameter of the wrong type or out of its range; the text names the parameter, the value and
+    what is allowed."""
+
+
+_KINDS = {bool: "a boolean (true/false)", int: "an integer", float: "a number", str: "a string"}
+
+
+def check_parameter(name: str, value: object, default: object,
+                    limits: tuple[float | None, float | None] | None = None) -> object:
+    """`value` as the type of `default` (an integer is accepted where a number is declared), within
+    `limits` (inclusive; None = unbounded). Raises ParameterError."""
+    kind = type(default)
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if type(value) is not kind:
+        raise ParameterError(f"parameter {name}: {value!r} is not {_KINDS[kind]}")
+    low, high = limits or (None, None)
+    if (low is not None and value < low) or (high is not None and value > high):
+        allowed = f">= {low}" if high is None else f"<= {high}" if low is None else f"in [{low}, {high}]"
+        raise ParameterError(f"parameter {name}: {value!r} is out of range (allowed: {allowed})")
+    return value
+
+
+def declare_parameters(node, parameters: dict[str, tuple[object, str]],
+                       limits: dict[str, tuple[float | None, float | None]] | None = None) -> dict[str, object]:
+    """Declare each `name: (default, description)` on the node; return the values in effect, checked
+    by `check_parameter` (a wrong type or an out-of-range value raises ParameterError: one line, not a
+    traceback). Parameters are declared with dynamic typing so that the check, not rclpy, judges them."""
     from rcl_interfaces.msg import ParameterDescriptor
 
+    values = {}
     for name, (default, text) in parameters.items():
-        node.declare_parameter(name, default, ParameterDescriptor(description=text))
-    return {name: node.get_parameter(name).value for name in parameters}
+        node.declare_parameter(name, default, ParameterDescriptor(description=text, dynamic_typing=True))
+        values[name] = check_parameter(name, node.get_parameter(name).value, default, (limits or {}).get(name))
+    return values
 
 
 def run_node(program: str, factory: Callable[[], object], errors: tuple[type[BaseException], ...],

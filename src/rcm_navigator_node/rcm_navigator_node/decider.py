@@ -25,7 +25,7 @@ from rcm_core.checkpoint import load_model
 from rcm_core.conventions import STOP
 from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.env import BatchObservation, PanoramicEnv
-from rcm_core.model import EncodedInstruction, Navigator, NavigatorConfig
+from rcm_core.model import EncodedInstruction, Navigator, NavigatorConfig, resolve_device
 from rcm_core.rollout import observation_tensors
 from rcm_core.vocabulary import UNK
 from rcm_interfaces_py.messages import MoveCommand, Observation, instruction_key, normalize_instruction
@@ -102,7 +102,7 @@ class Decider:
             raise ValueError(f"decision mode {mode!r} is not 'greedy', 'sample' or 'beam'")
         if mode == "beam" and planner is None:
             raise ValueError("decision mode 'beam' needs a map to search (a BeamPlanner; map_data_dir)")
-        self.device = torch.device(device)
+        self.device = resolve_device(device)
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         model, self.vocab, blob = load_model(path, "navigator", Navigator, NavigatorConfig)
         self.model: Navigator = model.to(self.device).float().eval()

@@ -20,7 +20,7 @@ from rcm_core.beam_search import BeamConfig
 from rcm_core.checkpoint import CheckpointError
 from rcm_core.errors import DataError
 from rcm_interfaces_py.codecs import MessageError, decode_observation, encode_move, encode_trajectory
-from rcm_interfaces_py.messages import CompletedTrajectory, InstructionError
+from rcm_interfaces_py.messages import MAX_SCORE_BATCH, CompletedTrajectory, InstructionError
 from rcm_interfaces_py.runner import declare_parameters, run_node
 from std_msgs.msg import String
 
@@ -41,12 +41,15 @@ PARAMETERS = {
     "speaker_weight": (BeamConfig.speaker_weight, "beam mode: lambda of lambda log p_critic + (1 - lambda) log pi"),
     "critic_timeout_s": (5.0, "beam mode: seconds to wait for the critic's scores before ranking without them"),
 }
+# inclusive ranges; the critic scores at most MAX_SCORE_BATCH hypotheses per request
+LIMITS = {"seed": (0, None), "beam_size": (1, MAX_SCORE_BATCH), "speaker_weight": (0.0, 1.0),
+          "critic_timeout_s": (0.0, None)}
 
 
 class NavigatorNode(Node):
     def __init__(self) -> None:
         super().__init__("rcm_navigator")
-        p = self.p = declare_parameters(self, PARAMETERS)
+        p = self.p = declare_parameters(self, PARAMETERS, LIMITS)
         planner = None
         if p["decision_mode"] == "beam":
             if not p["map_data_dir"]:

@@ -27,7 +27,7 @@ from rcm_interfaces_py.codecs import (
     encode_result,
     encode_trajectory,
 )
-from rcm_interfaces_py.messages import InstructionError, Observation, normalize_instruction
+from rcm_interfaces_py.messages import MAX_STEPS, InstructionError, Observation, normalize_instruction
 from rcm_interfaces_py.runner import declare_parameters, run_node
 from std_msgs.msg import String
 
@@ -56,6 +56,10 @@ PARAMETERS = {
     "exit_when_done": (False, "dataset mode: shut down after the last episode"),
     "results_file": ("", "write results (R2R submission format) and per-episode metrics here (JSON)"),
 }
+# inclusive ranges (None = unbounded); a step limit above MAX_STEPS could not travel in a trajectory message
+LIMITS = {"max_steps": (1, MAX_STEPS), "num_episodes": (0, None), "world_seed": (0, None),
+          "move_timeout_s": (0.001, None), "republish_s": (0.001, None), "critic_timeout_s": (0.0, None),
+          "wait_for_navigator_s": (0.0, None), "observers": (0, None)}
 
 
 def world_dir(preset: str, seed: int) -> Path:
@@ -73,7 +77,7 @@ def world_dir(preset: str, seed: int) -> Path:
 class SimNode(Node):
     def __init__(self) -> None:
         super().__init__("rcm_sim")
-        p = self.p = declare_parameters(self, PARAMETERS)
+        p = self.p = declare_parameters(self, PARAMETERS, LIMITS)
         data = Path(p["data_dir"]) if p["data_dir"] else world_dir(p["world_preset"], int(p["world_seed"]))
         dataset_mode = p["mode"] == "dataset"
         if p["mode"] not in ("dataset", "free"):
