@@ -217,7 +217,7 @@ def test_bad_moves_wrong_features_and_absent_critic(tiny_world: Path, tiny_model
     log = sim.output()
     assert "arrived while no episode is running" in log or "no episode is running" in log
     assert "but episode 1 is running" in log
-    assert "stale move for step 3" in log
+    assert "future move for step 3" in log
     assert "out of range" in log
     eps = json.loads((tmp_path / "r.json").read_text())["episodes"]
     assert eps[0]["status"] == "stopped" and eps[0]["reason"] == "critic score missing"

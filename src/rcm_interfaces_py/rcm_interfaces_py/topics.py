@@ -4,8 +4,11 @@
   navigator still gets the current instruction).
 - observation / cmd_move: reliable, volatile. Each decision is triggered by one observation and
   answered by one move, so neither may be dropped (best effort would stall an episode).
-- episode_result: reliable + transient_local, depth 50 (a late tool still sees recent results).
-- trajectory / critic_score / status: reliable, volatile.
+- episode_result, critic_score: reliable + transient_local, depth 50 (a late tool still sees recent
+  results and scores: DDS can match the critic with a recorder seconds after the simulator, and a
+  volatile score was then lost to the bag; the simulator takes only the score of the episode it is
+  scoring, so a late joiner's history does not disturb it).
+- trajectory / status: reliable, volatile.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ TOPICS: dict[str, TopicSpec] = {
     MOVE: TopicSpec(MOVE, "std_msgs/msg/Int32MultiArray", False, 10),
     RESULT: TopicSpec(RESULT, "std_msgs/msg/Float64MultiArray", True, 50),
     TRAJECTORY: TopicSpec(TRAJECTORY, "std_msgs/msg/Float32MultiArray", False, 10),
-    SCORE: TopicSpec(SCORE, "std_msgs/msg/Float64MultiArray", False, 10),
+    SCORE: TopicSpec(SCORE, "std_msgs/msg/Float64MultiArray", True, 50),
     STATUS: TopicSpec(STATUS, "std_msgs/msg/String", False, 50),
 }
 

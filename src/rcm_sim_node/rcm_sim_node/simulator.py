@@ -120,7 +120,8 @@ class Simulator:
         if cmd.episode != a.serial:
             raise MoveRejected(f"move for episode {cmd.episode}, but episode {a.serial} is running")
         if cmd.step != st.steps:
-            raise MoveRejected(f"stale move for step {cmd.step} of episode {a.serial}, which is at step {st.steps}")
+            when = "stale" if cmd.step < st.steps else "future"
+            raise MoveRejected(f"{when} move for step {cmd.step} of episode {a.serial}, which is at step {st.steps}")
         n = int(self._last_obs.cand_mask[0].sum()) - 1
         if not 0 <= cmd.action <= n:
             raise MoveRejected(f"action {cmd.action} out of range 0..{n} at step {st.steps} of episode {a.serial}")
