@@ -170,3 +170,17 @@ def test_single_observation_builds_what_the_environment_builds(tiny_world: Path)
         obs = env.step(np.where(obs.cand_mask.sum(1) > 1, 1, STOP))
     empty = BatchObservation.single(obs.panorama[0], 0.0, 0.0, [], [])
     assert empty.cand_feat.shape == (1, 1, obs.cand_feat.shape[2]) and not empty.cand_feat.any()
+
+
+def test_simulator_names_stale_and_future_moves(tiny_world: Path) -> None:
+    from rcm_interfaces_py.messages import MoveCommand
+    from rcm_sim_node.simulator import MoveRejected, Simulator
+
+    sim = Simulator(R2RDataset(tiny_world, ("val_unseen",)), "val_unseen")
+    _, obs = sim.start_next()
+    first = next(i for i, c in enumerate(obs.candidates, 1) if c)  # any neighbour
+    obs = sim.apply(MoveCommand(obs.episode, 0, first))
+    with pytest.raises(MoveRejected, match="stale move for step 0 of episode 1, which is at step 1"):
+        sim.apply(MoveCommand(obs.episode, 0, 0))
+    with pytest.raises(MoveRejected, match="future move for step 3 of episode 1, which is at step 1"):
+        sim.apply(MoveCommand(obs.episode, 3, 0))
