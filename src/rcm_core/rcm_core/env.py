@@ -18,7 +18,7 @@ import numpy as np
 
 from .conventions import DEFAULT_MAX_STEPS, STOP, input_dim
 from .dataset import Episode, R2RDataset
-from .geometry import VIEW_ELEVATIONS, VIEW_HEADINGS, closest_view, direction, orientation_feature, view_orientation
+from .geometry import closest_view, direction, orientation_feature, view_orientation
 
 
 @dataclass(frozen=True)
@@ -171,9 +171,6 @@ class PanoramicEnv:
                 for st in self.states]
 
     # -------------------------------------------------------- observation
-    def teacher_action(self, st: EpisodeState) -> int:
-        return self._towards_goal(st)[0]
-
     def _towards_goal(self, st: EpisodeState) -> tuple[int, float]:
         """(teacher action, graph distance to the goal) of a state; (-1, nan) without a goal. Cached
         per (scan, viewpoint, goal): both are fixed properties of the graph."""
@@ -198,8 +195,7 @@ class PanoramicEnv:
         heading = np.array([st.heading for st in self.states])
         elevation = np.array([st.elevation for st in self.states])
         rows = np.array([c.row for c in cand_list], np.int64)
-        orient = orientation_feature(VIEW_HEADINGS[None, :] - heading[:, None],
-                                     VIEW_ELEVATIONS[None, :] - elevation[:, None])  # [B, 36, 128]
+        orient = view_orientation(heading, elevation)  # [B, 36, 128]
         counts = np.array([len(c.nodes) for c in cand_list], np.int64)
         item = np.repeat(np.arange(b), counts)  # the batch item of each candidate of the batch
         flat = np.concatenate([np.concatenate([c.image for c in cand_list]), orientation_feature(

@@ -42,6 +42,8 @@ def orientation_feature(rel_heading: np.ndarray, rel_elevation: np.ndarray) -> n
     return np.tile(base, (1,) * h.ndim + (ORIENT_DIM // 4,)).astype(np.float32)
 
 
-def view_orientation(heading: float, elevation: float = 0.0) -> np.ndarray:
-    """[36, 128] orientation features of the 36 views relative to the agent's heading/elevation."""
-    return orientation_feature(VIEW_HEADINGS - heading, VIEW_ELEVATIONS - elevation)
+def view_orientation(heading: float | np.ndarray, elevation: float | np.ndarray = 0.0) -> np.ndarray:
+    """[..., 36, 128] orientation features of the 36 views relative to the agents' headings/elevations
+    (scalars: [36, 128]; [B] arrays: [B, 36, 128])."""
+    heading, elevation = np.broadcast_arrays(np.asarray(heading, float), np.asarray(elevation, float))
+    return orientation_feature(VIEW_HEADINGS - heading[..., None], VIEW_ELEVATIONS - elevation[..., None])

@@ -204,12 +204,12 @@ def lstm_by_length(lstm: nn.LSTM, x: torch.Tensor, lengths: torch.Tensor, segmen
     xs = x.index_select(0, order)  # index_select: its backward is a cheap index_add
     cuts = sorted({int(sorted_len[min(b - 1, (b * q) // segments)]) for q in range(1, segments)} | {0})
     cuts = [c for c in cuts if c < length] + [length]
-    work = sum((end - start) * sum(1 for n_tok in sorted_len if n_tok > start) for start, end in zip(cuts, cuts[1:]))
-    if work > 0.75 * b * length:  # similar lengths (a length-sorted chunk): one call costs less than the cuts
-        cuts = [0, length]
+    # (start, end, rows still running = a prefix of the sorted batch) per segment
+    segs = [(start, end, sum(1 for n_tok in sorted_len if n_tok > start)) for start, end in zip(cuts, cuts[1:])]
+    if sum((end - start) * n for start, end, n in segs) > 0.75 * b * length:
+        segs = [(0, length, b)]  # similar lengths (a length-sorted chunk): one call costs less than the cuts
     pieces, state = [], None
-    for start, end in zip(cuts[:-1], cuts[1:]):
-        n = sum(1 for n_tok in sorted_len if n_tok > start)  # the still-running prefix of the sorted batch
+    for start, end, n in segs:
         # oneDNN's bf16 LSTM is several times slower at some batch sizes (79: 44 ms, 80: 12 ms for 35
         # steps, measured): run a multiple of 16 rows, the extra ones zeros
         rows = -(-n // 16) * 16

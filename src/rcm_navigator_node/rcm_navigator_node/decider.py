@@ -15,7 +15,7 @@ scoring request to send, and what to report. The node acts on it and holds no de
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -115,7 +115,6 @@ class Decider:
         self.words: EncodedInstruction | None = None
         self.episode: _Episode | None = None
         self.waiting: Observation | None = None  # an observation whose instruction has not arrived yet
-        self.unknown_words = (0, 0)  # (unknown, total) tokens of the current instruction
         self.planner = planner
         self._scoring: ScoringRequest | None = None  # beam mode: the search awaiting critic scores
         if planner is not None and planner.dataset.feature_dim != self.feature_dim:
@@ -131,7 +130,7 @@ class Decider:
         self.instruction, self.key = text, instruction_key(text)
         tokens, lengths = self.vocab.batch([text])
         ids = tokens[0, : lengths[0] - 1]
-        unknown, total = self.unknown_words = (int((ids == UNK).sum()), len(ids))
+        unknown, total = int((ids == UNK).sum()), len(ids)
         notice = (f"instruction: {unknown} of {total} words are not in the vocabulary"
                   if total and unknown * 2 > total else None)
         self.words = self.model.encode(torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
@@ -140,8 +139,7 @@ class Decider:
         waiting, self.waiting = self.waiting, None
         if waiting is not None and waiting.instruction_key == self.key:
             decision = self.decide(waiting)
-            return Decision(decision.move, decision.waiting, decision.scoring, notice or decision.notice,
-                            decision.info)
+            return replace(decision, notice=notice or decision.notice)
         return Decision(notice=notice)
 
     @torch.no_grad()
@@ -206,11 +204,10 @@ class Decider:
         plan = self.planner.choose(request.result, speaker_log_probs)
         self._scoring = None
         ep.plan = plan
-        decision = self.decide(request.observation)
         info = (f"beam: episode {request.observation.episode}: {len(request.result.finished)} hypotheses, "
                 f"{len(request.result.expanded)} viewpoints expanded on the map, chosen path of "
                 f"{len(plan) - 1} moves" + ("" if speaker_log_probs is not None else " (without the critic)"))
-        return Decision(decision.move, decision.waiting, decision.scoring, decision.notice, info)
+        return replace(self.decide(request.observation), info=info)
 
     def _planned_action(self, ep: _Episode, obs: Observation, greedy: int) -> tuple[int, str | None]:
         if obs.step < len(ep.plan) and ep.plan[obs.step] == obs.viewpoint:

@@ -102,19 +102,17 @@ class NavigatorNode(Node):
 
     # ------------------------------------------------------------- beam mode: the critic re-ranks
     def request_scores(self, request: ScoringRequest) -> None:
-        """Ask the critic to score a search's hypotheses, unless that request is already in flight."""
-        if self.scoring is not None and self.scoring[2] is request and self.scoring[0] is not None:
-            return
-        if not self.scorer.service_is_ready():
-            # DDS may not have matched the critic's service yet: wait for it (within critic_timeout_s,
-            # checked by the timer) instead of ranking without it at once
-            if self.scoring is None or self.scoring[2] is not request:
-                self.scoring = (None, time.monotonic() + float(self.p["critic_timeout_s"]), request)
+        """Ask the critic to score a search's hypotheses, unless that request is already in flight. DDS
+        may not have matched the critic's service yet: then the timer (`check_scoring`) sends the request
+        once it appears, or ranks without the critic at the search's deadline (critic_timeout_s)."""
+        if self.scoring is None or self.scoring[2] is not request:  # a new search: its deadline starts now
+            self.scoring = (None, time.monotonic() + float(self.p["critic_timeout_s"]), request)
+            if not self.scorer.service_is_ready():
                 self.get_logger().info(f"beam: waiting up to {self.p['critic_timeout_s']} s for the "
                                        f"{T.SCORE_SERVICE} service")
-            return
-        deadline = self.scoring[1] if self.scoring is not None and self.scoring[2] is request else \
-            time.monotonic() + float(self.p["critic_timeout_s"])
+        future, deadline, _ = self.scoring
+        if future is not None or not self.scorer.service_is_ready():
+            return  # in flight, or waiting for the service
         obs = request.observation
         srv_request = ScoreTrajectory.Request()
         srv_request.trajectories = [

@@ -147,7 +147,7 @@ def _run(args: argparse.Namespace, cfg) -> int:
         print(json.dumps({"best_spl": result.best_score, **info}))
     elif args.command == "language":
         from .language_use import language_use, navigator_walker
-        walker = navigator_walker(ctx.agent(ctx.load_navigator(args.checkpoint)))
+        walker = navigator_walker(ctx, ctx.load_navigator(args.checkpoint))
         figures = {s: language_use(walker, ctx.dataset, s, ctx.cfg.common.seed) for s in args.splits}
         for s, f in figures.items():
             print(f"{s}: SR own {100 * f['sr_own']:.1f} %, another path's instruction "

@@ -129,16 +129,18 @@ class Context:
                                 weight_decay=self.cfg.common.weight_decay, fused=True)
 
     # --------------------------------------------------------- evaluation
-    def evaluate_navigator(self, model: Navigator, split: str, mode: str = "greedy",
-                           episodes: list[Episode] | None = None) -> tuple[dict, list[dict]]:
+    def evaluate_navigator(self, model: Navigator, split: str | None, mode: str = "greedy",
+                           episodes: list[Episode] | None = None, env: PanoramicEnv | None = None
+                           ) -> tuple[dict, list[dict]]:
+        """(summary of `split`, results) of `model` in evaluation mode; with `episodes`, just their results
+        ({} for the summary); `env` replaces the context's environment (e.g. over other features)."""
         agent = self.agent(model)
         eps = episodes if episodes is not None else self.dataset.splits[split]
-        results: list[dict] = []
         was_training = model.training
         model.eval()
         gen = torch.Generator().manual_seed(self.cfg.common.seed)
         with torch.no_grad():
-            results = agent.rollout_all(self.env, eps, mode, generator=gen)
+            results = agent.rollout_all(env or self.env, eps, mode, generator=gen)
         model.train(was_training)
         if episodes is not None:
             return {}, results

@@ -18,15 +18,14 @@ from collections import defaultdict
 from collections.abc import Callable
 
 import numpy as np
-import torch
 from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.env import PanoramicEnv
 from rcm_core.metrics import evaluate, parse_results
 from rcm_core.model import Navigator
-from rcm_core.rollout import NavigatorAgent
+
+from .context import Context
 
 Walker = Callable[[PanoramicEnv, list[Episode]], list[dict]]
-KEYS = ("sr_own", "sr_other_path", "sr_no_vision", "paths_one_trajectory")
 
 
 def other_path_instructions(episodes: list[Episode], rng: np.random.Generator) -> list[Episode]:
@@ -72,14 +71,6 @@ def language_use(walk: Walker, dataset: R2RDataset, split: str, seed: int = 0) -
             "paths_one_trajectory": one_trajectory_share(own), "episodes": len(episodes)}
 
 
-def navigator_walker(agent: NavigatorAgent) -> Walker:
-    """Greedy decoding with `agent`'s navigator, in evaluation mode."""
-    def walk(env: PanoramicEnv, episodes: list[Episode]) -> list[dict]:
-        policy: Navigator = agent.policy
-        was = policy.training
-        policy.eval()
-        with torch.no_grad():
-            results = agent.rollout_all(env, episodes, "greedy")
-        policy.train(was)
-        return results
-    return walk
+def navigator_walker(ctx: Context, model: Navigator) -> Walker:
+    """Greedy decoding with `model`, as the trainer evaluates it (`Context.evaluate_navigator`)."""
+    return lambda env, episodes: ctx.evaluate_navigator(model, None, episodes=episodes, env=env)[1]

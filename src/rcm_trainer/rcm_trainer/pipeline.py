@@ -128,9 +128,9 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
                                   "test": ctx.evaluate_navigator(sil_test, "test")[0]}
     # does each trained row read its instruction? (own vs another path's instruction, no vision)
     language = {row: {s: timed(f"eval language {row} {s}", lambda m=model, s=s: language_use(
-                          navigator_walker(ctx.agent(m)), ctx.dataset, s, seed)) for s in LANGUAGE_SPLITS}
+                          navigator_walker(ctx, m), ctx.dataset, s, seed)) for s in LANGUAGE_SPLITS}
                 for row, model in models.items()}
-    language["RCM + SIL (unseen)"] = {"val_unseen": language_use(navigator_walker(ctx.agent(sil_val_unseen)),
+    language["RCM + SIL (unseen)"] = {"val_unseen": language_use(navigator_walker(ctx, sil_val_unseen),
                                                                  ctx.dataset, "val_unseen", seed)}
     rng = np.random.default_rng(seed)
     rows["Random"] = {s: evaluate(parse_results(None, run_random_walker(ctx.env, ctx.dataset.splits[s], rng)),
