@@ -84,13 +84,20 @@ def stack_candidates(neighbours: list[np.ndarray], width: int) -> tuple[np.ndarr
     """Per batch item its [n_i, D + 128] neighbour features -> candidates [B, K, D + 128] with STOP
     (all zeros) at index 0 and the neighbours at 1..n_i, and the mask [B, K] (padding False)."""
     counts = np.array([len(n) for n in neighbours], np.int64)
+    flat = np.concatenate(neighbours) if len(neighbours) else np.zeros((0, width), np.float32)
+    return stack_flat_candidates(flat, counts, width)
+
+
+def stack_flat_candidates(flat: np.ndarray, counts: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """`stack_candidates` from the batch's neighbours concatenated, flat [sum n_i, D + 128], and their
+    counts n_i [B] (the environment builds them flat: no split and re-concatenation per step)."""
     k = 1 + int(counts.max(initial=0))
-    feat = np.zeros((len(neighbours), k, width), np.float32)
+    feat = np.zeros((len(counts), k, width), np.float32)
     mask = np.arange(k)[None, :] <= counts[:, None]  # STOP and the neighbours
     if counts.sum():
-        item = np.repeat(np.arange(len(neighbours)), counts)
+        item = np.repeat(np.arange(len(counts)), counts)
         slot = 1 + np.arange(len(item)) - np.repeat(np.cumsum(counts) - counts, counts)
-        feat[item, slot] = np.concatenate(neighbours)
+        feat[item, slot] = flat
     return feat, mask
 
 
@@ -201,7 +208,7 @@ class PanoramicEnv:
         flat = np.concatenate([np.concatenate([c.image for c in cand_list]), orientation_feature(
             np.concatenate([c.heading for c in cand_list]) - heading[item],
             np.concatenate([c.elevation for c in cand_list]) - elevation[item])], axis=1)
-        feat, mask = stack_candidates(np.split(flat, np.cumsum(counts)[:-1]), input_dim(self.dim))
+        feat, mask = stack_flat_candidates(flat, counts, input_dim(self.dim))
         towards = [self._towards_goal(st) for st in self.states]
         teacher = np.array([a for a, _ in towards], np.int64)
         dist = np.array([d for _, d in towards], np.float64)

@@ -39,7 +39,7 @@ def orientation_feature(rel_heading: np.ndarray, rel_elevation: np.ndarray) -> n
     h = np.asarray(rel_heading, np.float32)
     e = np.asarray(rel_elevation, np.float32)
     base = np.stack([np.sin(h), np.cos(h), np.sin(e), np.cos(e)], axis=-1)
-    return np.tile(base, (1,) * h.ndim + (ORIENT_DIM // 4,)).astype(np.float32)
+    return np.tile(base, (1,) * h.ndim + (ORIENT_DIM // 4,)).astype(np.float32, copy=False)
 
 
 def view_orientation(heading: float | np.ndarray, elevation: float | np.ndarray = 0.0) -> np.ndarray:
