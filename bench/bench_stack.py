@@ -77,10 +77,10 @@ def bench_dim(dim: int, episodes: int, work: Path) -> dict:
     decider = Decider(nav_path)
     times = []
     for _ in range(3):
-        instruction, obs = sim.start_next() or (None, None)
+        _, obs = sim.start_next() or (None, None)
         if obs is None:
             break
-        decider.set_instruction(instruction)
+        decider.announce(sim.announcement())
         while obs is not None:
             t = time.perf_counter()
             move = decider.decide(obs).move

@@ -14,7 +14,8 @@ from conftest import small_config
 from rcm_core.beam_search import BeamConfig
 from rcm_core.dataset import R2RDataset
 from rcm_critic_node.scorer import TrajectoryScorer
-from rcm_navigator_node.decider import WAIT_CRITIC, WAIT_INSTRUCTION, BeamPlanner, Decider, Decision
+from rcm_interfaces_py.messages import EpisodeStart
+from rcm_navigator_node.decider import WAIT_CRITIC, WAIT_EPISODE, BeamPlanner, Decider, Decision
 from rcm_sim_node.simulator import Simulator
 
 
@@ -36,8 +37,8 @@ def test_score_batch_equals_intrinsic_reward_per_trajectory(tiny_models: dict) -
 
 def _walk(sim: Simulator, decider: Decider, scorer: TrajectoryScorer | None) -> tuple[list[str], list[str]]:
     """Walk one beam-mode episode; returns the viewpoints and the notices the decisions carried."""
-    instruction, obs = sim.start_next()
-    assert decider.set_instruction(instruction).move is None
+    _, obs = sim.start_next()
+    assert decider.announce(sim.announcement()).move is None
     first = decider.decide(obs)
     assert first.move is None and first.waiting == WAIT_CRITIC and first.scoring is not None  # waits for the critic
     again = decider.decide(obs)  # a re-sent first observation does not search again
@@ -77,8 +78,8 @@ def test_beam_mode_follows_its_plan_and_falls_back_to_greedy_when_the_map_is_wro
                                                                                      tiny_models: dict) -> None:
     sim = Simulator(R2RDataset(tiny_world, ("val_unseen",)), "val_unseen")
     decider = Decider(tiny_models["navigator"], "beam", planner=BeamPlanner(tiny_world, "val_unseen"))
-    instruction, obs = sim.start_next()
-    decider.set_instruction(instruction)
+    _, obs = sim.start_next()
+    decider.announce(sim.announcement())
     request = decider.decide(obs).scoring
     with pytest.raises(ValueError, match="critic scores for"):
         decider.complete_plan(request, np.zeros(len(request.items()) + 1))  # scores for other hypotheses
@@ -104,16 +105,17 @@ def test_beam_mode_follows_its_plan_and_falls_back_to_greedy_when_the_map_is_wro
     assert ep.plan == []  # greedy from here on
 
 
-def test_a_new_instruction_supersedes_a_pending_search(tiny_world: Path, tiny_models: dict) -> None:
+def test_a_new_episode_supersedes_a_pending_search(tiny_world: Path, tiny_models: dict) -> None:
     sim = Simulator(R2RDataset(tiny_world, ("val_unseen",)), "val_unseen")
     decider = Decider(tiny_models["navigator"], "beam", planner=BeamPlanner(tiny_world, "val_unseen"))
-    instruction, obs = sim.start_next()
-    decider.set_instruction(instruction)
+    _, obs = sim.start_next()
+    decider.announce(sim.announcement())
     request = decider.decide(obs).scoring
-    assert decider.set_instruction("walk to the kitchen and stop").waiting is None
+    other = EpisodeStart(obs.episode + 1, "free9", obs.scan, obs.viewpoint, "walk to the kitchen and stop", 10, True)
+    assert decider.announce(other).waiting is None
     assert not decider.is_current(request)
     assert decider.complete_plan(request, None) == Decision()  # a late answer for the old search is dropped
-    assert decider.decide(obs).waiting == WAIT_INSTRUCTION  # the observation names the old instruction
+    assert decider.decide(obs).waiting == WAIT_EPISODE  # the old episode is no longer the announced one
 
 
 def test_beam_mode_needs_a_map_and_a_matching_one(tiny_world: Path, tiny_models: dict, hand_dir: Path) -> None:
@@ -125,7 +127,7 @@ def test_beam_mode_needs_a_map_and_a_matching_one(tiny_world: Path, tiny_models:
         Decider(tiny_models["navigator"], "beam", planner=BeamPlanner(hand_dir, "val_seen"))
 
 
-def test_greedy_decider_waits_for_its_instruction_and_walks_the_rollouts_path(tiny_world: Path,
+def test_greedy_decider_waits_for_its_announcement_and_walks_the_rollouts_path(tiny_world: Path,
                                                                               tiny_models: dict) -> None:
     """The decider (node core) and the trainer's greedy rollout build the navigator's inputs with the
     same function, so one episode decided observation by observation takes the rollout's actions."""
@@ -137,10 +139,10 @@ def test_greedy_decider_waits_for_its_instruction_and_walks_the_rollouts_path(ti
     decider = Decider(tiny_models["navigator"])
     agent = NavigatorAgent(decider.model, decider.vocab)
     for ep in dataset.splits["val_unseen"][:4]:
-        instruction, obs = sim.start_next()
-        early = decider.decide(obs)  # the observation arrives before its instruction
-        assert early.move is None and early.waiting == WAIT_INSTRUCTION
-        decision = decider.set_instruction(instruction)  # answers the waiting observation
+        _, obs = sim.start_next()
+        early = decider.decide(obs)  # the observation overtakes its episode's announcement
+        assert early.move is None and early.waiting == WAIT_EPISODE
+        decision = decider.announce(sim.announcement())  # answers the held observation
         moves = []
         while decision.move is not None:
             moves.append(decision.move.action)

@@ -24,6 +24,7 @@ from rcm_core.env import PanoramicEnv
 from rcm_core.metrics import score_episode
 from rcm_core.model import Navigator, NavigatorConfig
 from rcm_core.rollout import NavigatorAgent
+from rcm_interfaces_py.results_log import read_results_log
 
 
 def offline_greedy(data: Path, checkpoint: Path, split: str, n: int) -> tuple[list[dict], dict[str, list[str]]]:
@@ -56,11 +57,11 @@ def test_dataset_mode_parity_recorder_and_replay(tiny_world: Path, tiny_models: 
     assert all(0.0 <= e["critic_score"] <= 1.0 for e in eps), [e["critic_score"] for e in eps] + [logs]
     # the recorder: every topic, counts equal to what was published
     counts = {k.lstrip("/"): v for k, v in topic_counts(run["bag"]).items()}
-    published = json.loads((tmp_path / "run" / "results.json").read_text())["published"]
+    published = run["published"]
     decisions = sum(int(e["steps"]) + (e["status"] == "stopped") for e in eps)
     assert counts["observation"] == published["observation"] >= decisions, (counts, published, decisions, logs)
     assert counts["cmd_move"] == published["moves_received"] >= decisions, (counts, published, decisions, logs)
-    for topic in ("instruction", "episode_result", "trajectory"):
+    for topic in ("episode", "episode_result", "trajectory"):
         assert counts[topic] == published[topic] == n, (topic, counts, published, logs)
     assert counts["critic_score"] == n, (counts, logs)
     meta = (run["bag"] / "metadata.yaml").read_text()
@@ -136,18 +137,17 @@ def test_free_mode_and_bad_instructions(tiny_world: Path, tiny_models: dict, tmp
         assert big.returncode == 0
         assert wait_for(lambda: "rejected instruction: instruction of 1000000 characters exceeds 4096"
                         in stack.procs["sim"].output(), 20)
-        assert wait_for(lambda: "ignored instruction: instruction of 1000000 characters exceeds"
-                        in stack.procs["navigator"].output(), 20)
         # control characters and non-ASCII text: normalised, reported, and served
         weird = subprocess.run([sys.executable, "-c", PUBLISH], input="Gehe zur Küche\x07 und\x00 halte an — 停止",
                                env=env, text=True, timeout=60)
         assert weird.returncode == 0
         assert wait_for(lambda: "instruction normalised" in stack.procs["sim"].output(), 20)
-        assert wait_for(lambda: "not in the vocabulary" in stack.procs["navigator"].output(), 20)
-        assert wait_for(lambda: "(free2) " in stack.procs["sim"].output(), 30)
+        # no word of it is in the vocabulary: the navigator refuses it, the episode ends as refused
+        assert wait_for(lambda: "refusing episode 2 (free2): " in stack.procs["navigator"].output(), 20)
+        assert wait_for(lambda: "(free2) refused" in stack.procs["sim"].output(), 30)
         again = say("Turn around and walk into the hallway.")
         assert again.returncode == 0
-        done = json.loads((tmp_path / "free.json").read_text())["episodes"]
+        done = read_results_log(tmp_path / "free.json")["episodes"]
         assert len(done) >= 3 and all(math.isnan(e["success"]) for e in done)  # no goal, no success metric
         assert all(p.alive() for p in stack.procs.values())
     finally:
@@ -163,7 +163,7 @@ rclpy.init()
 node = rclpy.create_node('publish_once')
 pub = node.create_publisher(String, T.INSTRUCTION, T.qos(T.INSTRUCTION))
 end = time.monotonic() + 10
-while pub.get_subscription_count() < 2 and time.monotonic() < end:
+while pub.get_subscription_count() < 1 and time.monotonic() < end:
     rclpy.spin_once(node, timeout_sec=0.05)
 pub.publish(String(data=text))
 time.sleep(2.0)
@@ -219,7 +219,7 @@ def test_bad_moves_wrong_features_and_absent_critic(tiny_world: Path, tiny_model
     assert "but episode 1 is running" in log
     assert "future move for step 3" in log
     assert "out of range" in log
-    eps = json.loads((tmp_path / "r.json").read_text())["episodes"]
+    eps = read_results_log(tmp_path / "r.json")["episodes"]
     assert eps[0]["status"] == "stopped" and eps[0]["reason"] == "critic score missing"
     assert math.isnan(eps[0]["critic_score"]) and eps[0]["steps"] == 0
     assert eps[1]["status"] == "timeout" and eps[1]["success"] == 0.0  # nobody answered the second one
@@ -254,7 +254,7 @@ def test_navigator_killed_mid_episode_then_restarted(tiny_world: Path, tiny_mode
         sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "num_episodes": 8,
                                   "move_timeout_s": 3.0, "exit_when_done": True, "results_file": str(results)})
         assert wait_for(lambda: "ready:" in nav.output(), 60)
-        assert wait_for(lambda: results.exists(), 60)  # the first episode has been served
+        assert wait_for(lambda: results.exists() and results.read_text().strip(), 60)  # the first episode is served
         os.killpg(nav.proc.pid, signal.SIGKILL)
         nav.proc.wait()
         assert wait_for(lambda: "timed out as failed" in sim.output(), 30) or stack.wait("sim", 0) == 0
@@ -262,7 +262,7 @@ def test_navigator_killed_mid_episode_then_restarted(tiny_world: Path, tiny_mode
         assert stack.wait("sim", 120) == 0, sim.output()
     finally:
         stack.stop_all()
-    eps = json.loads(results.read_text())["episodes"]
+    eps = read_results_log(results)["episodes"]
     assert len(eps) == 8
     statuses = [e["status"] for e in eps]
     assert "timeout" in statuses
@@ -387,7 +387,7 @@ def test_beam_mode_without_a_critic_ranks_by_the_navigator(tiny_world: Path, tin
         assert nav.alive()
     finally:
         stack.stop_all()
-    eps = json.loads((tmp_path / "r.json").read_text())["episodes"]
+    eps = read_results_log(tmp_path / "r.json")["episodes"]
     assert [e["status"] in ("stopped", "step_limit") for e in eps] == [True, True]
     log = nav.output()
     assert log.count("no score_trajectory service") == 2 and log.count("(without the critic)") == 2

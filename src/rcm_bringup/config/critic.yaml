@@ -5,3 +5,5 @@ rcm_critic:
     checkpoint: ''
     # torch device
     device: cpu
+    # decline to score an instruction with a smaller share of known words
+    min_known_share: 0.5

@@ -21,3 +21,5 @@ rcm_navigator:
     speaker_weight: 0.95
     # beam mode: seconds to wait for the critic's scores before ranking without them
     critic_timeout_s: 5.0
+    # refuse an instruction with a smaller share of its words in the vocabulary
+    min_known_share: 0.5

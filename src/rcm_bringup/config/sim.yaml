@@ -33,9 +33,9 @@ rcm_sim:
     wait_for_navigator_s: 60.0
     # also wait for a critic subscribed to trajectory before an episode starts
     wait_for_critic: false
-    # dataset mode: extra subscribers (e.g. a recorder) to wait for on observation and cmd_move
+    # dataset mode: extra subscribers (e.g. a recorder) on observation and cmd_move to wait for before the first episode (later episodes wait for the navigator only)
     observers: 0
     # dataset mode: shut down after the last episode
     exit_when_done: false
-    # write results (R2R submission format) and per-episode metrics here (JSON)
+    # append one JSON line per episode here: its R2R submission entry, metrics, latencies
     results_file: ''

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 from rcm_core.metrics import SUMMARY_NAMES, format_table
+from rcm_interfaces_py.results_log import read_results_log
 
 from .launch import Stack, free_domain_id
 from .replay import summary
@@ -45,7 +46,7 @@ def run_stack(data: Path, split: str, episodes: int, out: Path, navigator: str =
               extra_sim: dict | None = None, extra_navigator: dict | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     stack = Stack(domain_id or free_domain_id(), out / "logs")
-    results_file = out / "results.json"
+    results_file = out / "results.jsonl"
     bag = out / "bag"
     if bag.exists():
         import shutil
@@ -73,11 +74,12 @@ def run_stack(data: Path, split: str, episodes: int, out: Path, navigator: str =
     finally:
         stack.stop_all()
     wall = time.perf_counter() - t0
-    data_out = json.loads(results_file.read_text())
+    data_out = read_results_log(results_file)
+    (out / "submission.json").write_text(json.dumps(data_out["results"]))  # what rcm_eval reads
     return {"summary": summarize_run(data_out["episodes"]), "episodes": data_out["episodes"],
             "results": data_out["results"], "bag": bag if record else None, "wall_seconds": wall,
-            "decision_latency_s": data_out.get("decision_latency_s", []), "logs": stack.log_dir,
-            "domain_id": stack.domain_id}
+            "decision_latency_s": data_out["decision_latency_s"], "published": data_out["published"],
+            "logs": stack.log_dir, "domain_id": stack.domain_id}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,7 +1,7 @@
 """`rcm_say "walk past the sofa and stop at the door"`: send a free-form instruction to a running stack
 (the same as `ros2 topic pub --once instruction std_msgs/msg/String`), follow the agent as it moves
 and print the episode result with the critic's score. A rejected instruction prints the simulator's
-reason and exits 1.
+reason and exits 1, and so does an instruction the navigator refuses (too few words it knows).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import sys
 import time
 
 import rclpy
-from rcm_interfaces_py.codecs import decode_observation, decode_result
+from rcm_interfaces_py.codecs import decode_episode, decode_observation, decode_result
 from rcm_interfaces_py.messages import InstructionError, instruction_key, normalize_instruction
 from std_msgs.msg import String
 
@@ -31,12 +31,15 @@ def main(argv: list[str] | None = None) -> int:
         key = None
     rclpy.init(args=["rcm_say", *ros_args])
     node = rclpy.create_node("rcm_say")
-    state: dict = {"episode": None, "result": None, "rejected": None}
+    state: dict = {"episode": None, "result": None, "rejected": None, "sent": False}
+
+    def on_episode(msg) -> None:  # the simulator's announcement of the episode our instruction started
+        ep = decode_episode(msg)
+        if state["sent"] and ep.free and ep.instruction_key == key and state["episode"] is None:
+            state["episode"] = ep.episode
 
     def on_obs(msg) -> None:
         obs = decode_observation(msg)
-        if obs.instruction_key == key and obs.step == 0 and state["episode"] is None:
-            state["episode"] = obs.episode
         if obs.episode == state["episode"]:
             print(f"step {obs.step}: at {obs.viewpoint[:8]}, heading {math.degrees(obs.heading):.0f} deg, "
                   f"{len(obs.candidates)} directions", flush=True)
@@ -47,22 +50,26 @@ def main(argv: list[str] | None = None) -> int:
             state["result"] = res
 
     def on_status(msg: String) -> None:
-        if "rejected instruction" in msg.data and state["episode"] is None:
+        if "rejected instruction" in msg.data and state["sent"] and state["episode"] is None:
             state["rejected"] = msg.data
+        elif state["episode"] is not None and msg.data.startswith(f"navigator: refusing episode {state['episode']} "):
+            state["refusal"] = msg.data
 
     pub = node.create_publisher(String, T.INSTRUCTION, T.qos(T.INSTRUCTION))
+    node.create_subscription(T.msg_class(T.EPISODE), T.EPISODE, on_episode, T.qos(T.EPISODE))
     node.create_subscription(T.msg_class(T.OBSERVATION), T.OBSERVATION, on_obs, T.qos(T.OBSERVATION))
     node.create_subscription(T.msg_class(T.RESULT), T.RESULT, on_result, T.qos(T.RESULT))
     node.create_subscription(String, T.STATUS, on_status, T.qos(T.STATUS))
     try:
         end = time.monotonic() + 10.0
-        peers = (T.OBSERVATION, T.RESULT, T.STATUS)  # the simulator's publishers our subscriptions need
+        peers = (T.EPISODE, T.OBSERVATION, T.RESULT, T.STATUS)  # the simulator's publishers we need
         while (pub.get_subscription_count() == 0 or not all(node.count_publishers(t) for t in peers)) \
                 and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
         end = time.monotonic() + 0.5
         while time.monotonic() < end:  # let our subscriptions match before the episode starts
             rclpy.spin_once(node, timeout_sec=0.05)
+        state["sent"] = True
         pub.publish(String(data=args.instruction))
         end = time.monotonic() + args.timeout
         while state["result"] is None and state["rejected"] is None and time.monotonic() < end:
@@ -78,6 +85,9 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 1
     r = state["result"]
+    if r.status == "refused":
+        print(f"rcm_say: {state.get('refusal') or r.reason}", file=sys.stderr)
+        return 1
     score = r.metrics["critic_score"]
     print(f"{r.status} after {int(r.metrics['steps'])} moves: {' -> '.join(v[:8] for v in r.trajectory)}")
     print(f"critic score {'missing' if math.isnan(score) else f'{score:.3f}'}")

@@ -20,6 +20,7 @@ DEFAULT_MAX_STEPS = 10  # RCM's episode limit: a forced stop after this many mov
 SPLITS = ("train", "val_seen", "val_unseen", "test")
 SUCCESS_DISTANCE = 3.0  # metres: R2R's success radius (graph distance to the goal)
 MAX_FEATURE_DIM = 16384  # bound on D read from input: 36 x 16384 float32 = 2.4 MB per panorama
+MIN_KNOWN_SHARE = 0.5  # the nodes refuse an instruction with a smaller share of words in their vocabulary
 
 # --- batching -------------------------------------------------------------------------------------
 EVAL_CHUNK = 256  # episodes per batched rollout when evaluating or scoring a whole split (256: +8 % over 128)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 from collections import Counter
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ PAD, UNK, BOS, EOS = 0, 1, 2, 3
 SPECIALS = ("<PAD>", "<UNK>", "<BOS>", "<EOS>")
 MAX_INSTRUCTION_TOKENS = 80
 _TOKEN = re.compile(r"[a-z0-9]+(?:['-][a-z0-9]+)*|[.,!?;]")
+_PUNCTUATION = frozenset(".,!?;")
 
 
 def tokenize(text: str) -> list[str]:
@@ -69,6 +71,42 @@ class Vocabulary:
         for i, e in enumerate(enc):
             out[i, : len(e)] = e
         return out, lengths
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """How much of an instruction a vocabulary can read: its words (punctuation aside), the known ones,
+    and the unknown ones in order of appearance (each once)."""
+
+    words: int
+    known: int
+    unknown: tuple[str, ...]
+
+    @property
+    def share(self) -> float:
+        return self.known / self.words if self.words else 0.0
+
+    def refusal(self, min_share: float) -> str | None:
+        """Why an instruction cannot be followed (or scored) with this coverage, or None."""
+        if self.share >= min_share and self.words:
+            return None
+        if not self.words:
+            return "it has no words the tokenizer reads (letters a-z and digits)"
+        return (f"only {self.known} of its {self.words} words are in the vocabulary ({100 * self.share:.0f} % < "
+                f"min_known_share {100 * min_share:.0f} %)")
+
+    def warning(self, limit: int = 8) -> str | None:
+        """A note naming the unknown words, or None when every word is known."""
+        if not self.unknown:
+            return None
+        shown = ", ".join(repr(w) for w in self.unknown[:limit]) + (" ..." if len(self.unknown) > limit else "")
+        return f"{self.words - self.known} of {self.words} words are not in the vocabulary: {shown}"
+
+
+def coverage(vocab: Vocabulary, text: str) -> Coverage:
+    words = [t for t in tokenize(text) if t not in _PUNCTUATION]
+    unknown = [w for w in words if w not in vocab.index]
+    return Coverage(len(words), len(words) - len(unknown), tuple(dict.fromkeys(unknown)))
 
 
 def load_glove(path: Path, vocab: Vocabulary, dim: int) -> np.ndarray:

@@ -4,16 +4,21 @@ Scores each completed trajectory on `trajectory` with the cycle-reconstruction r
 R_intr = p_beta(X | tau) ** (1 / |X|) and publishes it on `critic_score`. The same scoring is offered
 as the service `score_trajectory` (rcm_msgs/srv/ScoreTrajectory, a batch of trajectories in the
 topic's encoding -> reward, log p(X | tau) and token count each), for the navigator's beam re-ranking,
-the trainer or any other node. Malformed input is logged and reported on `status` (and, for the
-service, in the response); the node keeps serving.
+the trainer or any other node. An instruction with too few words in the critic's vocabulary
+(`min_known_share`) is not scored: the topic answers NaN and the service ok = false, each with the
+reason on `status`. Malformed input is logged and reported on `status` (and,
+for the service, in the response); the node keeps serving.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 
 from rclpy.node import Node
 from rcm_core.checkpoint import CheckpointError
+from rcm_core.conventions import MIN_KNOWN_SHARE
+from rcm_core.vocabulary import coverage
 from rcm_interfaces_py.codecs import MessageError, decode_trajectory, encode_score
 from rcm_interfaces_py.messages import MAX_SCORE_BATCH, CompletedTrajectory, CriticScore
 from rcm_interfaces_py.runner import declare_parameters, run_node
@@ -27,13 +32,15 @@ from .scorer import TrajectoryScorer
 PARAMETERS = {
     "checkpoint": ("", "critic checkpoint; empty = the shipped default trained on the default world"),
     "device": ("cpu", "torch device"),
+    "min_known_share": (MIN_KNOWN_SHARE, "decline to score an instruction with a smaller share of known words"),
 }
+LIMITS = {"min_known_share": (0.0, 1.0)}
 
 
 class CriticNode(Node):
     def __init__(self) -> None:
         super().__init__("rcm_critic")
-        p = declare_parameters(self, PARAMETERS)
+        p = self.p = declare_parameters(self, PARAMETERS, LIMITS)
         self.scorer = TrajectoryScorer(p["checkpoint"] or None, p["device"])
         self.pub_score = self.create_publisher(T.msg_class(T.SCORE), T.SCORE, T.qos(T.SCORE))
         self.pub_status = self.create_publisher(String, T.STATUS, T.qos(T.STATUS))
@@ -41,14 +48,24 @@ class CriticNode(Node):
         self.create_service(ScoreTrajectory, T.SCORE_SERVICE, self.on_score_request)
         self.get_logger().info(f"ready: {self.scorer.path} (D = {self.scorer.feature_dim})")
 
+    def status(self, text: str) -> None:
+        self.get_logger().warning(text)
+        self.pub_status.publish(String(data=f"critic: {text}"))
+
+    def unreadable(self, instruction: str) -> str | None:
+        """Why the critic declines to score this instruction, or None (the navigator names unknown words)."""
+        return coverage(self.scorer.vocab, instruction).refusal(float(self.p["min_known_share"]))
+
     def on_trajectory(self, msg) -> None:
         try:
             traj = decode_trajectory(msg, expected_dim=self.scorer.feature_dim)
-            score = self.scorer.score(traj.panoramas, traj.actions, traj.instruction)
+            refusal = self.unreadable(traj.instruction)
+            score = math.nan if refusal else self.scorer.score(traj.panoramas, traj.actions, traj.instruction)
         except (MessageError, ValueError) as e:
-            self.get_logger().warning(f"ignored trajectory: {e}")
-            self.pub_status.publish(String(data=f"critic: ignored trajectory: {e}"))
+            self.status(f"ignored trajectory: {e}")
             return
+        if refusal:
+            self.status(f"not scoring episode {traj.episode} ({traj.instr_id}): {refusal}")
         self.pub_score.publish(encode_score(CriticScore(traj.episode, traj.instr_id, score)))
 
     def on_score_request(self, request, response):
@@ -62,11 +79,14 @@ class CriticNode(Node):
                     trajs.append(decode_trajectory(msg, expected_dim=self.scorer.feature_dim))
                 except MessageError as e:
                     raise MessageError(f"entry {i}: {e}") from None
+            for i, t in enumerate(trajs):
+                refusal = self.unreadable(t.instruction)
+                if refusal:
+                    raise MessageError(f"entry {i}: not scoring {t.instruction[:60]!r}: {refusal}")
             scores, log_probs, tokens = self.scorer.score_batch([(t.panoramas, t.actions, t.instruction)
                                                                  for t in trajs])
         except (MessageError, ValueError) as e:
-            self.get_logger().warning(f"rejected {T.SCORE_SERVICE} request: {e}")
-            self.pub_status.publish(String(data=f"critic: rejected {T.SCORE_SERVICE} request: {e}"))
+            self.status(f"rejected {T.SCORE_SERVICE} request: {e}")
             response.ok, response.reason = False, str(e)
             return response
         response.ok, response.scores, response.log_probs, response.tokens = True, scores, log_probs, tokens

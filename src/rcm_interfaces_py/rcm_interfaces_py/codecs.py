@@ -11,12 +11,15 @@ Observation (Float32MultiArray)
           instr_id:<id> instruction_key:<key> scan:<scan> viewpoint:<vp> cand_viewpoints:<vp,vp,...>
     data: heading, elevation, K candidate headings, K candidate elevations, panorama (36*D),
           candidate features (K*(D+128)); data_offset = 2 + 2K
-MoveCommand (Int32MultiArray): data = [episode, step, action]
+EpisodeStart (Int32MultiArray): dims episode, max_steps, free (size = 0/1), instr_id:, scan:, viewpoint:,
+    instruction:; data = [episode, max_steps, free]
+MoveCommand (Int32MultiArray): data = [episode, step, action] (action REFUSE = -1: decline the episode)
 EpisodeResult (Float64MultiArray): dims episode, instr_id:, status:, reason:, trajectory:<vp,...>,
     metrics:<names> (size = n); data = metric values
 CompletedTrajectory (Float32MultiArray): dims episode, steps(T), feature(D+128), instr_id:,
     instruction:, viewpoints:; data = panoramas (T*36*F), actions (T*F)
-CriticScore (Float64MultiArray): dims episode, instr_id:; data = [score]
+CriticScore (Float64MultiArray): dims episode, instr_id:; data = [score] (NaN: the critic declined, e.g.
+    an instruction it cannot read)
 """
 
 from __future__ import annotations
@@ -33,11 +36,13 @@ from .messages import (
     MAX_ID_CHARS,
     MAX_INSTRUCTION_CHARS,
     MAX_STEPS,
+    REFUSE,
     RESULT_METRICS,
     Candidate,
     CompletedTrajectory,
     CriticScore,
     EpisodeResult,
+    EpisodeStart,
     MoveCommand,
     Observation,
 )
@@ -172,6 +177,29 @@ def decode_observation(msg: Float32MultiArray, expected_dim: int | None = None) 
                        dims.text("viewpoint"), float(data[0]), float(data[1]), pano, cands)
 
 
+# ------------------------------------------------------------------ episode
+def encode_episode(ep: EpisodeStart) -> Int32MultiArray:
+    msg = Int32MultiArray()
+    msg.layout.dim = [_dim("episode", ep.episode), _dim("max_steps", ep.max_steps), _dim("free", int(ep.free)),
+                      _dim("instr_id:" + _text(ep.instr_id, "instr_id")), _dim("scan:" + _text(ep.scan, "scan")),
+                      _dim("viewpoint:" + _text(ep.viewpoint, "viewpoint")),
+                      _dim("instruction:" + _text(ep.instruction, "instruction", MAX_INSTRUCTION_CHARS))]
+    msg.data = array.array("i", [int(ep.episode), int(ep.max_steps), int(ep.free)])
+    return msg
+
+
+def decode_episode(msg: Int32MultiArray) -> EpisodeStart:
+    dims = _Dims(msg, "episode")
+    episode, _ = dims.number("episode")
+    max_steps, _ = dims.number("max_steps", MAX_STEPS)
+    free, _ = dims.number("free", 1)
+    instruction = dims.text("instruction", MAX_INSTRUCTION_CHARS)
+    if not instruction.strip():
+        raise MessageError("episode: the instruction is empty")
+    return EpisodeStart(episode, dims.text("instr_id"), dims.text("scan"), dims.text("viewpoint"), instruction,
+                        max_steps, bool(free))
+
+
 # ------------------------------------------------------------------- move
 def encode_move(cmd: MoveCommand) -> Int32MultiArray:
     msg = Int32MultiArray()
@@ -187,8 +215,8 @@ def decode_move(msg: Int32MultiArray) -> MoveCommand:
     episode, step, action = data
     if episode < 0 or step < 0:
         raise MessageError(f"move: negative episode {episode} or step {step}")
-    if not 0 <= action <= MAX_CANDIDATES:
-        raise MessageError(f"move: action {action} outside 0..{MAX_CANDIDATES}")
+    if not (0 <= action <= MAX_CANDIDATES or action == REFUSE):
+        raise MessageError(f"move: action {action} outside 0..{MAX_CANDIDATES} (or {REFUSE}: refuse the episode)")
     return MoveCommand(episode, step, action)
 
 
@@ -265,6 +293,6 @@ def decode_score(msg: Float64MultiArray) -> CriticScore:
     dims = _Dims(msg, "score")
     episode, _ = dims.number("episode")
     data = list(msg.data)
-    if len(data) != 1 or not (0.0 <= data[0] <= 1.0):
-        raise MessageError(f"score: expected one value in [0, 1], got {data[:3]}")
+    if len(data) != 1 or not (0.0 <= data[0] <= 1.0 or math.isnan(data[0])):
+        raise MessageError(f"score: expected one value in [0, 1] (NaN: declined), got {data[:3]}")
     return CriticScore(episode, dims.text("instr_id"), float(data[0]))

@@ -1,6 +1,7 @@
 """The messages of the stack as plain Python types (no ROS), shared by the nodes and their tests.
 
-Move actions use the environment's convention: 0 = STOP, k >= 1 = the k-th candidate.
+Move actions use the environment's convention: 0 = STOP, k >= 1 = the k-th candidate; REFUSE (-1)
+is the navigator declining the episode (an instruction it cannot read), which ends it as "refused".
 Metric values that do not apply (free mode has no goal; a missing critic has no score) are NaN.
 """
 
@@ -16,6 +17,7 @@ MAX_STEPS = 64  # bound on decisions in one trajectory message
 MAX_ID_CHARS = 128
 MAX_INSTRUCTION_CHARS = 4096
 MAX_SCORE_BATCH = 64  # trajectories per scoring-service request
+REFUSE = -1  # move action: the navigator declines the episode (the simulator ends it as "refused")
 RESULT_METRICS = ("nav_error", "oracle_error", "success", "oracle_success", "path_length", "spl", "ndtw", "sdtw",
                   "cls", "steps", "critic_score")
 
@@ -40,6 +42,24 @@ def normalize_instruction(text: str) -> str:
 def instruction_key(text: str) -> str:
     """Short digest that ties an observation to the instruction its episode follows."""
     return hashlib.sha1(text.encode("utf-8", "replace")).hexdigest()[:16]
+
+
+@dataclass
+class EpisodeStart:
+    """The simulator's announcement of the episode it serves (latched on `episode`): the one source of
+    an episode's instruction for the navigator, so no other message can change what it follows."""
+
+    episode: int  # the serial number its observations carry
+    instr_id: str
+    scan: str
+    viewpoint: str  # start
+    instruction: str
+    max_steps: int
+    free: bool  # a user's instruction (free mode), not a dataset episode
+
+    @property
+    def instruction_key(self) -> str:
+        return instruction_key(self.instruction)
 
 
 @dataclass
@@ -72,7 +92,7 @@ class Observation:
 class MoveCommand:
     episode: int
     step: int  # the observation's step this answers
-    action: int  # 0 = STOP, k = candidate k (1-based)
+    action: int  # 0 = STOP, k = candidate k (1-based), REFUSE = decline the episode
 
 
 @dataclass
@@ -101,4 +121,4 @@ class CompletedTrajectory:
 class CriticScore:
     episode: int
     instr_id: str
-    score: float  # R_intr in [0, 1]
+    score: float  # R_intr in [0, 1]; NaN when the critic declines to score

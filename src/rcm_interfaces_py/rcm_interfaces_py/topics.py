@@ -1,7 +1,12 @@
 """Topic names (relative, so `__ns` remapping works), their message types and QoS, defined once.
 
-- instruction: std_msgs/String, reliable + transient_local, depth 1 (one-shot state: a late
-  navigator still gets the current instruction).
+- instruction: std_msgs/String, the user's goal (free mode), read by the simulator only. Its
+  subscriptions are reliable + volatile (which matches any reliable publisher: `ros2 topic pub`,
+  rclpy's default QoS) plus reliable + transient_local (which also gets a latched instruction sent
+  before the simulator started); a message both deliver is taken once.
+- episode: the simulator's announcement of the episode it serves, with its instruction
+  (Int32MultiArray, codecs.py), reliable + transient_local, depth 1: a late navigator still gets the
+  live episode, and the navigator follows no instruction but the announced one.
 - observation / cmd_move: reliable, volatile. Each decision is triggered by one observation and
   answered by one move, so neither may be dropped (best effort would stall an episode).
 - episode_result, critic_score: reliable + transient_local, depth 50 (a late tool still sees recent
@@ -16,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 INSTRUCTION = "instruction"
+EPISODE = "episode"
 OBSERVATION = "observation"
 MOVE = "cmd_move"
 RESULT = "episode_result"
@@ -34,7 +40,8 @@ class TopicSpec:
 
 
 TOPICS: dict[str, TopicSpec] = {
-    INSTRUCTION: TopicSpec(INSTRUCTION, "std_msgs/msg/String", True, 1),
+    INSTRUCTION: TopicSpec(INSTRUCTION, "std_msgs/msg/String", False, 10),
+    EPISODE: TopicSpec(EPISODE, "std_msgs/msg/Int32MultiArray", True, 1),
     OBSERVATION: TopicSpec(OBSERVATION, "std_msgs/msg/Float32MultiArray", False, 10),
     MOVE: TopicSpec(MOVE, "std_msgs/msg/Int32MultiArray", False, 10),
     RESULT: TopicSpec(RESULT, "std_msgs/msg/Float64MultiArray", True, 50),
@@ -44,13 +51,15 @@ TOPICS: dict[str, TopicSpec] = {
 }
 
 
-def qos(name: str):
-    """The rclpy QoS profile of a topic (imports rclpy lazily: the rest of this package is ROS-free)."""
+def qos(name: str, latched: bool | None = None):
+    """The rclpy QoS profile of a topic (imports rclpy lazily: the rest of this package is ROS-free);
+    `latched` overrides the durability (the simulator's second `instruction` subscription)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     spec = TOPICS[name]
+    latched = spec.latched if latched is None else latched
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=spec.depth, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if spec.latched else DurabilityPolicy.VOLATILE)
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
 def msg_class(name: str):

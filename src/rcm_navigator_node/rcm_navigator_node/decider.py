@@ -1,9 +1,12 @@
 """The navigator node's ROS-free core: turns observations into decisions with a loaded navigator.
 
-Owns per-episode state (encoded instruction, trajectory LSTM state, previous action) and the match
-between an observation and its instruction (observations name their instruction by key; one that
-arrives before its instruction waits for it). A new instruction drops any episode in progress, so it
-starts over cleanly. Greedy by default; sampling as an option; or critic-reranked beam search over a
+Owns per-episode state (encoded instruction, trajectory LSTM state, previous action) and which
+episode it serves: the one the simulator announced (`announce`, from the latched `episode` topic),
+with the instruction the announcement carries. An observation of any other episode is held, not
+answered (it may have overtaken its announcement; if none follows, the node reports it), so a stray
+or forged observation cannot take the navigator away from the live episode. An announced instruction
+with too few words in the vocabulary (`min_known_share`) is refused: its observations are answered
+with the REFUSE move. Greedy by default; sampling as an option; or critic-reranked beam search over a
 pre-explored map (`BeamPlanner`): at the first observation of an episode the decider searches and
 returns a decision that waits for the critic's scores of the finished hypotheses (`Decision.scoring`);
 `complete_plan` takes the scores, and the decider then walks the chosen path, falling back to greedy
@@ -22,16 +25,23 @@ import numpy as np
 import torch
 from rcm_core.beam_search import BeamConfig, BeamSearchResult, beam_search, rerank
 from rcm_core.checkpoint import load_model
-from rcm_core.conventions import STOP
+from rcm_core.conventions import MIN_KNOWN_SHARE, STOP
 from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.env import BatchObservation, PanoramicEnv
 from rcm_core.model import EncodedInstruction, Navigator, NavigatorConfig, resolve_device
 from rcm_core.rollout import observation_tensors
-from rcm_core.vocabulary import UNK
-from rcm_interfaces_py.messages import MoveCommand, Observation, instruction_key, normalize_instruction
+from rcm_core.vocabulary import coverage
+from rcm_interfaces_py.messages import (
+    REFUSE,
+    EpisodeStart,
+    MoveCommand,
+    Observation,
+    instruction_key,
+    normalize_instruction,
+)
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "assets" / "navigator_default.pt"
-WAIT_INSTRUCTION = "instruction"  # Decision.waiting: the observation's instruction has not arrived
+WAIT_EPISODE = "episode"  # Decision.waiting: the observation's episode has not been announced
 WAIT_CRITIC = "critic"  # Decision.waiting: beam mode needs the critic's scores of its hypotheses
 
 
@@ -51,9 +61,9 @@ class ScoringRequest:
 @dataclass(frozen=True)
 class Decision:
     move: MoveCommand | None = None  # publish this on cmd_move
-    waiting: str | None = None  # WAIT_INSTRUCTION or WAIT_CRITIC when there is no move yet
+    waiting: str | None = None  # WAIT_EPISODE or WAIT_CRITIC when there is no move yet
     scoring: ScoringRequest | None = None  # with WAIT_CRITIC: what to ask the critic to score
-    notice: str | None = None  # worth reporting on `status` (a fallback, unknown words)
+    notice: str | None = None  # worth reporting on `status` (a fallback, unknown words, a refusal)
     info: str | None = None  # worth logging (what a beam search did)
 
 
@@ -97,7 +107,8 @@ class BeamPlanner:
 
 class Decider:
     def __init__(self, checkpoint: Path | None = None, mode: str = "greedy", seed: int = 0,
-                 device: str = "cpu", planner: BeamPlanner | None = None) -> None:
+                 device: str = "cpu", planner: BeamPlanner | None = None,
+                 min_known_share: float = MIN_KNOWN_SHARE) -> None:
         if mode not in ("greedy", "sample", "beam"):
             raise ValueError(f"decision mode {mode!r} is not 'greedy', 'sample' or 'beam'")
         if mode == "beam" and planner is None:
@@ -110,11 +121,14 @@ class Decider:
         self.checkpoint = path
         self.mode = mode
         self.generator = torch.Generator().manual_seed(seed)
-        self.instruction: str | None = None
+        self.min_known_share = min_known_share
+        self.live: EpisodeStart | None = None  # the announced episode served
+        self.instruction: str | None = None  # its instruction, normalised
         self.key: str | None = None
+        self.refusal: str | None = None  # why the live episode's instruction is refused, if it is
         self.words: EncodedInstruction | None = None
         self.episode: _Episode | None = None
-        self.waiting: Observation | None = None  # an observation whose instruction has not arrived yet
+        self.held: Observation | None = None  # an observation of an episode not (yet) announced
         self.planner = planner
         self._scoring: ScoringRequest | None = None  # beam mode: the search awaiting critic scores
         if planner is not None and planner.dataset.feature_dim != self.feature_dim:
@@ -122,25 +136,33 @@ class Decider:
                              f"{planner.dataset.feature_dim}; the navigator ({path}) expects {self.feature_dim}")
 
     @torch.no_grad()
-    def set_instruction(self, text: str) -> Decision:
-        """A new instruction (raises InstructionError if unusable); answers a waiting observation."""
-        text = normalize_instruction(text)
-        if text == self.instruction:
-            return Decision()
-        self.instruction, self.key = text, instruction_key(text)
-        tokens, lengths = self.vocab.batch([text])
-        ids = tokens[0, : lengths[0] - 1]
-        unknown, total = int((ids == UNK).sum()), len(ids)
-        notice = (f"instruction: {unknown} of {total} words are not in the vocabulary"
-                  if total and unknown * 2 > total else None)
-        self.words = self.model.encode(torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
+    def announce(self, episode: EpisodeStart) -> Decision:
+        """The simulator's announcement of the episode it serves now (raises InstructionError for an
+        unusable instruction text); answers a held observation of that episode."""
+        text = normalize_instruction(episode.instruction)
+        if self.live is not None and (episode.episode, text) == (self.live.episode, self.instruction):
+            return Decision()  # the same announcement again (a reconnect)
+        self.live, self.instruction, self.key = episode, text, instruction_key(text)
         self.episode = None  # start over cleanly
         self._scoring = None
-        waiting, self.waiting = self.waiting, None
-        if waiting is not None and waiting.instruction_key == self.key:
-            decision = self.decide(waiting)
-            return replace(decision, notice=notice or decision.notice)
-        return Decision(notice=notice)
+        cov = coverage(self.vocab, text)
+        self.refusal = cov.refusal(self.min_known_share)
+        if self.refusal is None:
+            tokens, lengths = self.vocab.batch([text])
+            self.words = self.model.encode(torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
+            warning = cov.warning()
+            note = f"episode {episode.episode} ({episode.instr_id}): {warning}" if warning else None
+            # a user's words are worth a warning; a dataset's rare words only a log line
+            notice, info = (note, None) if episode.free else (None, note)
+        else:
+            self.words = None
+            notice = f"refusing episode {episode.episode} ({episode.instr_id}): {self.refusal}: {text[:80]!r}"
+            info = None
+        held, self.held = self.held, None
+        if held is not None and held.episode == episode.episode:
+            decision = self.decide(held)
+            return replace(decision, notice=notice or decision.notice, info=info or decision.info)
+        return Decision(notice=notice, info=info)
 
     @torch.no_grad()
     def decide(self, obs: Observation) -> Decision:
@@ -148,9 +170,14 @@ class Decider:
         if obs.feature_dim != self.feature_dim:
             raise ValueError(f"observation has features of dimension {obs.feature_dim}; the navigator "
                              f"({self.checkpoint}) expects {self.feature_dim}")
+        if self.live is None or obs.episode != self.live.episode:
+            self.held = obs  # answered if its announcement follows; never while another episode is live
+            return Decision(waiting=WAIT_EPISODE)
         if obs.instruction_key != self.key:
-            self.waiting = obs
-            return Decision(waiting=WAIT_INSTRUCTION)
+            raise ValueError(f"observation of episode {obs.episode} names instruction key {obs.instruction_key}; the "
+                             f"episode was announced with key {self.key}")
+        if self.refusal is not None:
+            return Decision(MoveCommand(obs.episode, obs.step, REFUSE))
         ep = self.episode
         if ep is not None and ep.serial == obs.episode and ep.last_move is not None \
                 and obs.step == ep.last_move.step:

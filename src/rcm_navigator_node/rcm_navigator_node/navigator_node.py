@@ -1,7 +1,10 @@
 """`rcm_navigator_node`: the reasoning navigator as a ROS 2 node (wraps `decider.Decider`).
 
-Subscribes to `instruction` (std_msgs/String) and `observation`; publishes one `cmd_move` per
-observation. In `beam` mode it searches a pre-explored map at an episode's first observation and has
+Subscribes to `episode` (the simulator's latched announcement of the episode it serves, with its
+instruction) and `observation`; publishes one `cmd_move` per observation of the announced episode.
+An observation of an episode that was never announced is not answered and is reported on `status`;
+an instruction with too few known words (`min_known_share`) is refused: the REFUSE move ends its
+episode at once. In `beam` mode it searches a pre-explored map at an episode's first observation and has
 the critic node re-rank the finished hypotheses through the `score_trajectory` service (without an
 answer within `critic_timeout_s` it ranks by its own log probability and says so). Bad input (an
 unusable instruction, features of the wrong size, an observation out of sequence) is logged and
@@ -12,14 +15,16 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 from rclpy.node import Node
 from rcm_core.beam_search import BeamConfig
 from rcm_core.checkpoint import CheckpointError
+from rcm_core.conventions import MIN_KNOWN_SHARE
 from rcm_core.errors import DataError
-from rcm_interfaces_py.codecs import MessageError, decode_observation, encode_move, encode_trajectory
+from rcm_interfaces_py.codecs import MessageError, decode_episode, decode_observation, encode_move, encode_trajectory
 from rcm_interfaces_py.messages import MAX_SCORE_BATCH, CompletedTrajectory, InstructionError
 from rcm_interfaces_py.runner import declare_parameters, run_node
 from std_msgs.msg import String
@@ -27,7 +32,9 @@ from std_msgs.msg import String
 from rcm_interfaces_py import topics as T
 from rcm_msgs.srv import ScoreTrajectory
 
-from .decider import BeamPlanner, Decider, Decision, ScoringRequest
+from .decider import WAIT_EPISODE, BeamPlanner, Decider, Decision, ScoringRequest
+
+UNANNOUNCED_GRACE_S = 1.0  # an observation may overtake its episode's announcement; after this it is reported
 
 PARAMETERS = {
     "checkpoint": ("", "navigator checkpoint; empty = the shipped default trained on the default world"),
@@ -40,10 +47,11 @@ PARAMETERS = {
     "beam_size": (BeamConfig.beam_size, "beam mode: hypotheses kept per step and finished ones re-ranked"),
     "speaker_weight": (BeamConfig.speaker_weight, "beam mode: lambda of lambda log p_critic + (1 - lambda) log pi"),
     "critic_timeout_s": (5.0, "beam mode: seconds to wait for the critic's scores before ranking without them"),
+    "min_known_share": (MIN_KNOWN_SHARE, "refuse an instruction with a smaller share of its words in the vocabulary"),
 }
 # inclusive ranges; the critic scores at most MAX_SCORE_BATCH hypotheses per request
 LIMITS = {"seed": (0, None), "beam_size": (1, MAX_SCORE_BATCH), "speaker_weight": (0.0, 1.0),
-          "critic_timeout_s": (0.0, None)}
+          "critic_timeout_s": (0.0, None), "min_known_share": (0.0, 1.0)}
 
 
 class NavigatorNode(Node):
@@ -57,27 +65,43 @@ class NavigatorNode(Node):
             planner = BeamPlanner(Path(p["map_data_dir"]), p["map_split"], Path(p["map_feature_file"]) if
                                   p["map_feature_file"] else None,
                                   BeamConfig(int(p["beam_size"]), float(p["speaker_weight"])))
-        self.decider = Decider(p["checkpoint"] or None, p["decision_mode"], int(p["seed"]), p["device"], planner)
+        self.decider = Decider(p["checkpoint"] or None, p["decision_mode"], int(p["seed"]), p["device"], planner,
+                               float(p["min_known_share"]))
+        self.rejected: Counter[str] = Counter()  # messages not acted on, by reason
+        self.unannounced: tuple[int, float] | None = None  # (episode, first seen) of a held observation
         self.scorer = self.create_client(ScoreTrajectory, T.SCORE_SERVICE)
         self.scoring = None  # (future, deadline, ScoringRequest) of the critic request in flight
         self.create_timer(0.1, self.check_scoring)
+        self.create_timer(0.1, self.check_unannounced)
         self.pub_move = self.create_publisher(T.msg_class(T.MOVE), T.MOVE, T.qos(T.MOVE))
         self.pub_status = self.create_publisher(String, T.STATUS, T.qos(T.STATUS))
-        self.create_subscription(String, T.INSTRUCTION, self.on_instruction, T.qos(T.INSTRUCTION))
+        self.create_subscription(T.msg_class(T.EPISODE), T.EPISODE, self.on_episode, T.qos(T.EPISODE))
         self.create_subscription(T.msg_class(T.OBSERVATION), T.OBSERVATION, self.on_observation, T.qos(T.OBSERVATION))
-        self.get_logger().info(f"ready: {self.decider.checkpoint} (D = {self.decider.feature_dim}, "
-                               f"{p['decision_mode']})")
+        self.status(f"ready: {self.decider.checkpoint} (D = {self.decider.feature_dim}, {p['decision_mode']})",
+                    warn=False)
 
-    def status(self, text: str) -> None:
-        self.get_logger().warning(text)
+    def status(self, text: str, warn: bool = True) -> None:
+        if warn:  # separate call sites: rclpy refuses one call site logging at two severities
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
         self.pub_status.publish(String(data=f"navigator: {text}"))
 
-    def on_instruction(self, msg: String) -> None:
+    def reject(self, reason: str, text: str) -> None:
+        self.rejected[reason] += 1
+        self.status(text)
+
+    def on_episode(self, msg) -> None:
+        before = self.decider.live
         try:
-            decision = self.decider.set_instruction(msg.data)
-        except InstructionError as e:
-            self.status(f"ignored instruction: {e}")
+            decision = self.decider.announce(decode_episode(msg))
+        except (MessageError, InstructionError) as e:
+            self.reject("episode", f"ignored episode announcement: {e}")
             return
+        if self.decider.live is not before and self.decider.refusal is not None:
+            self.rejected["refused instruction"] += 1
+        if self.unannounced is not None and self.unannounced[0] == self.decider.live.episode:
+            self.unannounced = None  # the held observation was answered
         self.act(decision)
 
     def on_observation(self, msg) -> None:
@@ -85,9 +109,25 @@ class NavigatorNode(Node):
             obs = decode_observation(msg, expected_dim=self.decider.feature_dim)
             decision = self.decider.decide(obs)
         except (MessageError, ValueError) as e:
-            self.status(f"ignored observation: {e}")
+            self.reject("observation", f"ignored observation: {e}")
             return
+        if decision.waiting == WAIT_EPISODE and (self.unannounced is None or self.unannounced[0] != obs.episode):
+            self.unannounced = (obs.episode, time.monotonic())
         self.act(decision)
+
+    def check_unannounced(self) -> None:
+        """Report an observation whose episode was not announced within the grace time (a stray or
+        forged message, or a simulator that does not announce its episodes)."""
+        if self.unannounced is None or time.monotonic() - self.unannounced[1] < UNANNOUNCED_GRACE_S:
+            return
+        episode, _ = self.unannounced
+        self.unannounced = None
+        held = self.decider.held
+        if held is None or held.episode != episode:
+            return
+        live = self.decider.live
+        self.reject("unannounced episode", f"ignored observation of episode {episode}: no such episode was announced "
+                    f"on {self.resolve_topic_name(T.EPISODE)}" + (f"; serving episode {live.episode}" if live else ""))
 
     def act(self, decision: Decision) -> None:
         """Publish the decision's move, report what it says, and send its scoring request (beam mode)."""

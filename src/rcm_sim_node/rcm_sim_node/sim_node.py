@@ -1,19 +1,23 @@
 """`rcm_sim_node`: the simulator as a ROS 2 node (wraps `simulator.Simulator`).
 
-Dataset mode runs the split's episodes one after another: publishes the instruction
-(std_msgs/String) and the observations, applies valid moves, and on STOP or at the step limit
-publishes the completed trajectory for the critic, then the episode result with the official metrics
-and the critic's score (NaN, status reason "critic score missing", when no score arrives in time).
-Free mode starts a goal-free episode whenever an instruction arrives on `instruction`.
-Invalid input is logged, reported on `status`, and ignored; the node keeps serving.
+Dataset mode runs the split's episodes one after another: announces each on `episode` (latched,
+with its instruction), publishes the observations, applies valid moves, and on STOP or at the step
+limit publishes the completed trajectory for the critic, then the episode result with the official
+metrics and the critic's score (NaN, status reason "critic score missing", when no score arrives in
+time). A user's instruction during a dataset run is refused with the reason on `status`: it never
+changes the live episode. Free mode starts a goal-free episode whenever an instruction arrives on
+`instruction` (from any reliable publisher, volatile or latched). Invalid input is logged, reported
+on `status`, and ignored; the node keeps serving. Per-episode work and memory are constant: the
+results file is appended to, and only running aggregates are kept.
 """
 
 from __future__ import annotations
 
-import json
+import math
 import os
 import sys
 import time
+from collections import Counter, deque
 from pathlib import Path
 
 from rclpy.node import Node
@@ -23,11 +27,13 @@ from rcm_interfaces_py.codecs import (
     MessageError,
     decode_move,
     decode_score,
+    encode_episode,
     encode_observation,
     encode_result,
     encode_trajectory,
 )
 from rcm_interfaces_py.messages import MAX_STEPS, InstructionError, Observation, normalize_instruction
+from rcm_interfaces_py.results_log import ResultsLog, add_metrics, summary_line
 from rcm_interfaces_py.runner import declare_parameters, run_node
 from std_msgs.msg import String
 
@@ -52,9 +58,10 @@ PARAMETERS = {
     "critic_timeout_s": (3.0, "seconds to wait for the critic's score before publishing without it"),
     "wait_for_navigator_s": (60.0, "seconds to wait for a navigator before an episode starts"),
     "wait_for_critic": (False, "also wait for a critic subscribed to trajectory before an episode starts"),
-    "observers": (0, "dataset mode: extra subscribers (e.g. a recorder) to wait for on observation and cmd_move"),
+    "observers": (0, "dataset mode: extra subscribers (e.g. a recorder) on observation and cmd_move to wait for "
+                     "before the first episode (later episodes wait for the navigator only)"),
     "exit_when_done": (False, "dataset mode: shut down after the last episode"),
-    "results_file": ("", "write results (R2R submission format) and per-episode metrics here (JSON)"),
+    "results_file": ("", "append one JSON line per episode here: its R2R submission entry, metrics, latencies"),
 }
 # inclusive ranges (None = unbounded); a step limit above MAX_STEPS could not travel in a trajectory message
 LIMITS = {"max_steps": (1, MAX_STEPS), "num_episodes": (0, None), "world_seed": (0, None),
@@ -86,28 +93,33 @@ class SimNode(Node):
         self.sim = Simulator(ds, p["split"] if dataset_mode else None, int(p["max_steps"]), p["episode_order"],
                              int(p["num_episodes"]))
         self.dataset_mode = dataset_mode
-        self.pub_instruction = self.create_publisher(String, T.INSTRUCTION, T.qos(T.INSTRUCTION)) \
-            if dataset_mode else None
+        self.pub_episode = self.create_publisher(T.msg_class(T.EPISODE), T.EPISODE, T.qos(T.EPISODE))
         self.pub_obs = self.create_publisher(T.msg_class(T.OBSERVATION), T.OBSERVATION, T.qos(T.OBSERVATION))
         self.pub_traj = self.create_publisher(T.msg_class(T.TRAJECTORY), T.TRAJECTORY, T.qos(T.TRAJECTORY))
         self.pub_result = self.create_publisher(T.msg_class(T.RESULT), T.RESULT, T.qos(T.RESULT))
         self.pub_status = self.create_publisher(String, T.STATUS, T.qos(T.STATUS))
         self.create_subscription(T.msg_class(T.MOVE), T.MOVE, self.on_move, T.qos(T.MOVE))
         self.create_subscription(T.msg_class(T.SCORE), T.SCORE, self.on_score, T.qos(T.SCORE))
-        if not dataset_mode:
-            self.create_subscription(String, T.INSTRUCTION, self.on_instruction, T.qos(T.INSTRUCTION))
+        # volatile matches every reliable publisher; transient_local also gets a latched instruction
+        # published before this node started. A message both deliver is taken once (`seen`).
+        for latched in (False, True):
+            self.create_subscription(String, T.INSTRUCTION, self.on_instruction, T.qos(T.INSTRUCTION, latched))
+        self.seen: deque[tuple] = deque(maxlen=64)
         self.phase = "waiting" if dataset_mode else "idle"
         self.ready_since: float | None = None
         self.pending_obs: Observation | None = None
         self.deadline = time.monotonic() + float(p["wait_for_navigator_s"])
         self.pending_result = None
-        self.results: list[dict] = []
-        self.latencies: list[float] = []
+        self.log = ResultsLog(p["results_file"]) if p["results_file"] else None
+        self.episode_latencies: list[float] = []  # this episode's decisions only
+        self.sums: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
+        self.rejected: Counter[str] = Counter()  # messages not acted on, by reason
         self.obs_sent = self.obs_resent = 0.0
         self.last_obs_msg = None
-        self.published = {"observation": 0, "moves_received": 0, "instruction": 0, "trajectory": 0,
+        self.published = {"observation": 0, "moves_received": 0, "episode": 0, "trajectory": 0,
                           "episode_result": 0}
-        self.episodes: list[dict] = []
+        self.finished_episodes = 0
         self.done = False
         self.create_timer(0.02, self.tick)
         self.status(f"ready: {len(self.sim.queue)} episodes of {p['split']} from {data}" if dataset_mode
@@ -129,22 +141,28 @@ class SimNode(Node):
         self.phase = "acting"
         self.deadline = time.monotonic() + float(self.p["move_timeout_s"])
 
+    def announce(self) -> None:
+        """Latch the active episode on `episode`: the navigator follows its instruction and no other."""
+        self.pub_episode.publish(encode_episode(self.sim.announcement()))
+        self.published["episode"] += 1
+
     def start_next(self) -> None:
         nxt = self.sim.start_next()
         if nxt is None:
             self.phase = "finished"
-            self.status(f"done: served {self.sim.served} episodes")
-            self.write_results()
+            totals = summary_line(self.finished_episodes, self.sums, self.counts)
+            self.status(f"done: served {self.sim.served} episodes ({totals})")
             self.done = True
             return
-        instruction, obs = nxt
-        self.pub_instruction.publish(String(data=normalize_instruction(instruction)))
-        self.published["instruction"] += 1
+        _, obs = nxt
+        self.announce()
         self.publish_obs(obs)
 
     def end_episode(self, status: str, reason: str = "") -> None:
         traj = self.sim.trajectory()
-        if status == "timeout" or len(traj.panoramas) == 0:
+        if status == "refused":
+            reason = reason or "the navigator refused the episode's instruction (see its status)"
+        if status in ("timeout", "refused") or len(traj.panoramas) == 0:
             self.publish_result(self.sim.finish(status, reason))
             return
         self.pub_traj.publish(encode_trajectory(traj))
@@ -156,25 +174,23 @@ class SimNode(Node):
     def publish_result(self, res) -> None:
         self.pub_result.publish(encode_result(res))
         self.published["episode_result"] += 1
-        self.results.append(self.sim.results_entry(res))
-        self.episodes.append({"episode": res.episode, "instr_id": res.instr_id, "status": res.status,
-                              "reason": res.reason, **res.metrics})
+        self.finished_episodes += 1
+        add_metrics(self.sums, self.counts, res.metrics)
+        if self.log is not None:
+            self.log.append({**self.sim.results_entry(res), "episode": res.episode, "status": res.status,
+                             "reason": res.reason, **res.metrics, "decision_latency_s": self.episode_latencies,
+                             "published": dict(self.published)})
+        self.episode_latencies = []
         m = res.metrics
         self.status(f"episode {res.episode} ({res.instr_id}) {res.status}: NE {m['nav_error']:.2f} m, "
                     f"success {m['success']}, steps {int(m['steps'])}, critic {m['critic_score']:.3f}"
                     + (f" [{res.reason}]" if res.reason else ""))
-        self.write_results()
         self.phase = "between"
         self.deadline = time.monotonic()
 
-    def write_results(self) -> None:
-        if self.p["results_file"]:
-            path = Path(self.p["results_file"])
-            tmp = path.with_suffix(".tmp")
-            tmp.write_text(json.dumps({"results": self.results, "episodes": self.episodes,
-                                       "decision_latency_s": self.latencies, "published": self.published},
-                                      allow_nan=True))
-            tmp.replace(path)
+    def reject(self, reason: str, text: str) -> None:
+        self.rejected[reason] += 1
+        self.status(text, warn=True)
 
     # ------------------------------------------------------------ callbacks
     def on_move(self, msg) -> None:
@@ -184,9 +200,9 @@ class SimNode(Node):
             cmd = decode_move(msg)
             obs = self.sim.apply(cmd)
         except (MessageError, MoveRejected) as e:
-            self.status(f"rejected move: {e}", warn=True)
+            self.reject("move", f"rejected move: {e}")
             return
-        self.latencies.append(received - self.obs_sent)  # observation published -> its move received
+        self.episode_latencies.append(received - self.obs_sent)  # observation published -> its move received
         if obs is not None:
             self.publish_obs(obs)
         else:
@@ -196,18 +212,29 @@ class SimNode(Node):
         try:
             score = decode_score(msg)
         except MessageError as e:
-            self.status(f"rejected critic score: {e}", warn=True)
+            self.reject("critic score", f"rejected critic score: {e}")
             return
         if self.phase == "scoring" and self.pending_result and score.episode == self.pending_result[0]:
             _, status, reason = self.pending_result
             self.pending_result = None
+            if math.isnan(score.score):
+                reason = reason or "the critic declined to score the instruction (see its status)"
             self.publish_result(self.sim.finish(status, reason, score.score))
 
-    def on_instruction(self, msg: String) -> None:
+    def on_instruction(self, msg: String, info: dict) -> None:
+        key = (info.get("source_timestamp"), info.get("publication_sequence_number"), msg.data)
+        if key in self.seen:
+            return  # the same sample through the other subscription
+        self.seen.append(key)
         try:
             text = normalize_instruction(msg.data)
         except InstructionError as e:
-            self.status(f"rejected instruction: {e}", warn=True)
+            self.reject("instruction", f"rejected instruction: {e}")
+            return
+        if self.dataset_mode:
+            self.reject("instruction", f"rejected instruction {text[:60]!r}: this simulator serves the "
+                        f"{self.p['split']} episodes (dataset mode); the live episode goes on. Start it with "
+                        "mode:=free to follow your own instructions")
             return
         if text != msg.data.strip():
             self.status("instruction normalised: control characters or repeated white space removed", warn=True)
@@ -218,33 +245,45 @@ class SimNode(Node):
             obs = self.sim.start_free(text, (self.p["scan"] or None) if first else None,
                                       (self.p["start_viewpoint"] or None) if first else None)
         except ValueError as e:
-            self.status(f"cannot start a free episode: {e}", warn=True)
+            self.reject("instruction", f"cannot start a free episode: {e}")
             return
         self.status(f"free episode {obs.episode} from {obs.viewpoint}: {text[:80]!r}")
+        self.announce()  # latched: a navigator that starts later still gets it
         self.pending_obs = obs  # published once a navigator listens (a volatile message would be lost)
         self.phase = "starting"
         self.deadline = time.monotonic() + float(self.p["wait_for_navigator_s"])
 
-    def peers_ready(self) -> bool:
-        """A navigator (and the `observers`, and a critic when `wait_for_critic`) is in the graph."""
-        extra = int(self.p["observers"])
-        return (self.pub_obs.get_subscription_count() > extra and self.count_publishers(T.MOVE) > 0
-                and self.count_subscribers(T.MOVE) > extra  # the sim's own subscription counts too
-                and (not self.p["wait_for_critic"] or self.pub_traj.get_subscription_count() > extra))
+    def missing_peers(self, observers: bool) -> list[str]:
+        """What the next episode still waits for: a navigator, the `observers` (before the first
+        episode only: one that leaves must not stall the rest of the run), a critic (`wait_for_critic`)."""
+        extra = int(self.p["observers"]) if observers else 0
+        missing = []
+        obs_readers = self.pub_obs.get_subscription_count()
+        if obs_readers == 0 or self.count_publishers(T.MOVE) == 0:
+            missing.append("a navigator (subscribed to observation, publishing cmd_move)")
+        # observers read observation beside the navigator and cmd_move beside this node
+        seen = min(obs_readers - 1, self.count_subscribers(T.MOVE) - 1)
+        if extra and seen < extra:
+            missing.append(f"observers ({max(0, seen)} of {extra} on observation and cmd_move)")
+        if self.p["wait_for_critic"] and self.pub_traj.get_subscription_count() <= extra:
+            missing.append("a critic (subscribed to trajectory)")
+        return missing
 
     def tick(self) -> None:
         now = time.monotonic()
         if self.phase == "waiting":
-            ready = self.peers_ready()
+            missing = self.missing_peers(observers=self.finished_episodes == 0)
+            ready = not missing
             if ready and self.ready_since is None:
                 self.ready_since = now  # the graph is complete here; give the others a moment to match too
             settle = 1.0 if self.sim.served == 0 else 0.0
             if (ready and now - self.ready_since >= settle) or now > self.deadline:
                 if not ready:
-                    self.status("no navigator found; starting anyway", warn=True)
+                    self.status(f"starting episode {self.sim.served + 1} after {self.p['wait_for_navigator_s']} s "
+                                f"without {', '.join(missing)}", warn=True)
                 self.start_next()
         elif self.phase == "starting":
-            if self.peers_ready() or now > self.deadline:
+            if not self.missing_peers(observers=self.finished_episodes == 0) or now > self.deadline:
                 obs, self.pending_obs = self.pending_obs, None
                 self.publish_obs(obs)
         elif self.phase == "acting" and time.perf_counter() - self.obs_resent > float(self.p["republish_s"]) \

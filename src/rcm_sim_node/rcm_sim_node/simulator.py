@@ -17,13 +17,16 @@ from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.env import PanoramicEnv
 from rcm_core.metrics import path_length, score_episode
 from rcm_interfaces_py.messages import (
+    REFUSE,
     RESULT_METRICS,
     Candidate,
     CompletedTrajectory,
     EpisodeResult,
+    EpisodeStart,
     MoveCommand,
     Observation,
     instruction_key,
+    normalize_instruction,
 )
 
 
@@ -36,9 +39,11 @@ class ActiveEpisode:
     serial: int
     episode: Episode
     free: bool
+    instruction: str  # normalised: what the announcement carries and the observations' key digests
     panoramas: list[np.ndarray] = field(default_factory=list)
     actions: list[np.ndarray] = field(default_factory=list)
     stopped: bool = False
+    refused: bool = False
 
 
 class Simulator:
@@ -93,9 +98,15 @@ class Simulator:
         if serial is None:
             self.serial += 1
             serial = self.serial
-        self.active = ActiveEpisode(serial, ep, free)
+        self.active = ActiveEpisode(serial, ep, free, normalize_instruction(ep.instruction))
         self.env.reset([ep])
         return self.observation()
+
+    def announcement(self) -> EpisodeStart:
+        """What the `episode` topic says about the active episode."""
+        a = self.active
+        return EpisodeStart(a.serial, a.episode.instr_id, a.episode.scan, a.episode.start, a.instruction,
+                            self.env.max_steps, a.free)
 
     def observation(self) -> Observation:
         a = self.active
@@ -106,7 +117,7 @@ class Simulator:
         cands = [Candidate(obs.cand_viewpoint[0][i], float(c.heading[i]), float(c.elevation[i]),
                            obs.cand_feat[0, 1 + i].copy()) for i in range(n)]
         self._last_obs = obs
-        return Observation(a.serial, st.steps, a.episode.instr_id, instruction_key(a.episode.instruction),
+        return Observation(a.serial, st.steps, a.episode.instr_id, instruction_key(a.instruction),
                            a.episode.scan, obs.viewpoint[0], float(obs.heading[0]), float(obs.elevation[0]),
                            obs.panorama[0].copy(), cands)
 
@@ -123,6 +134,9 @@ class Simulator:
             when = "stale" if cmd.step < st.steps else "future"
             raise MoveRejected(f"{when} move for step {cmd.step} of episode {a.serial}, which is at step {st.steps}")
         n = int(self._last_obs.cand_mask[0].sum()) - 1
+        if cmd.action == REFUSE:  # the navigator declines the episode: it ends where it stands
+            a.refused = True
+            return None
         if not 0 <= cmd.action <= n:
             raise MoveRejected(f"action {cmd.action} out of range 0..{n} at step {st.steps} of episode {a.serial}")
         obs = self._last_obs
@@ -145,7 +159,8 @@ class Simulator:
         return [t[0] for t in self.env.states[0].trajectory]
 
     def finish(self, status: str, reason: str = "", critic_score: float = math.nan) -> EpisodeResult:
-        """End the active episode with `status` ("stopped", "step_limit", "timeout") and score it."""
+        """End the active episode with `status` ("stopped", "step_limit", "timeout", "refused", "superseded")
+        and score it."""
         a = self.active
         st = self.env.states[0]
         vps = self.viewpoints()
@@ -157,7 +172,7 @@ class Simulator:
         if not a.free:
             metrics.update({k: float(v) for k, v in score_episode(a.episode, vps, self.dataset).as_dict().items()
                             if k in metrics})
-            if status == "timeout":  # the navigator never finished: a failure whatever the position
+            if status in ("timeout", "refused"):  # the navigator never finished: a failure whatever the position
                 metrics["success"] = metrics["spl"] = metrics["sdtw"] = 0.0
         metrics["critic_score"] = critic_score
         self.last_position = (a.episode.scan, vps[-1], st.heading)
@@ -166,6 +181,8 @@ class Simulator:
         return res
 
     def end_status(self) -> str:
+        if self.active is not None and self.active.refused:
+            return "refused"
         return "stopped" if self.active is not None and self.active.stopped else "step_limit"
 
     def results_entry(self, res: EpisodeResult) -> dict:

@@ -36,6 +36,7 @@ class CommonConfig:
     weight_decay: float = 5e-4  # L2, Adam
     eval_every: int = 25
     select_split: str = "val_unseen"  # early stopping / model selection split
+    curve_splits: str = "val_seen"  # also evaluated at each evaluation, for the learning curves only (comma list)
     progress: bool = True
 
 

@@ -21,8 +21,15 @@ def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode]) -> torch.
 
 
 def selection_score(ctx: Context, model: Navigator) -> dict:
-    summary, _ = ctx.evaluate_navigator(model, ctx.cfg.common.select_split)
-    return {"spl": summary["spl"], "success": summary["success"]}
+    """SPL and SR on the selection split (`spl` decides), and on each curve split as `<split>_spl`,
+    `<split>_success` (logged for the learning curves, never used to select)."""
+    c = ctx.cfg.common
+    summary, _ = ctx.evaluate_navigator(model, c.select_split)
+    score = {"spl": summary["spl"], "success": summary["success"]}
+    for split in [s.strip() for s in c.curve_splits.split(",") if s.strip() and s.strip() != c.select_split]:
+        other, _ = ctx.evaluate_navigator(model, split)
+        score.update({f"{split}_spl": other["spl"], f"{split}_success": other["success"]})
+    return score
 
 
 def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Episode] | None = None) -> FitResult:
