@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
         key = None
     rclpy.init(args=["rcm_say", *ros_args])
     node = rclpy.create_node("rcm_say")
-    state: dict = {"episode": None, "result": None, "rejected": None, "sent": False}
+    state: dict = {"episode": None, "result": None, "rejected": None, "sent": False, "refusals": {}}
 
     def on_episode(msg) -> None:  # the simulator's announcement of the episode our instruction started
         ep = decode_episode(msg)
@@ -52,8 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     def on_status(msg: String) -> None:
         if "rejected instruction" in msg.data and state["sent"] and state["episode"] is None:
             state["rejected"] = msg.data
-        elif state["episode"] is not None and msg.data.startswith(f"navigator: refusing episode {state['episode']} "):
-            state["refusal"] = msg.data
+        elif msg.data.startswith("navigator: refusing episode "):  # may overtake the announcement
+            state["refusals"][msg.data.split()[3]] = msg.data
 
     pub = node.create_publisher(String, T.INSTRUCTION, T.qos(T.INSTRUCTION))
     node.create_subscription(T.msg_class(T.EPISODE), T.EPISODE, on_episode, T.qos(T.EPISODE))
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     r = state["result"]
     if r.status == "refused":
-        print(f"rcm_say: {state.get('refusal') or r.reason}", file=sys.stderr)
+        print(f"rcm_say: {state['refusals'].get(str(r.episode)) or r.reason}", file=sys.stderr)
         return 1
     score = r.metrics["critic_score"]
     print(f"{r.status} after {int(r.metrics['steps'])} moves: {' -> '.join(v[:8] for v in r.trajectory)}")

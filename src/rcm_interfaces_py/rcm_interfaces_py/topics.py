@@ -1,9 +1,10 @@
 """Topic names (relative, so `__ns` remapping works), their message types and QoS, defined once.
 
-- instruction: std_msgs/String, the user's goal (free mode), read by the simulator only. Its
-  subscriptions are reliable + volatile (which matches any reliable publisher: `ros2 topic pub`,
-  rclpy's default QoS) plus reliable + transient_local (which also gets a latched instruction sent
-  before the simulator started); a message both deliver is taken once.
+- instruction: std_msgs/String, the user's goal (free mode), read by the simulator only, through a
+  reliable + volatile subscription: it matches any reliable publisher, volatile (`ros2 topic pub`,
+  rclpy's default QoS) or transient_local. (A goal latched before the simulator started is not
+  replayed to it: a transient_local twin subscription would do that, but would make every volatile
+  publisher log an "incompatible QoS" warning.)
 - episode: the simulator's announcement of the episode it serves, with its instruction
   (Int32MultiArray, codecs.py), reliable + transient_local, depth 1: a late navigator still gets the
   live episode, and the navigator follows no instruction but the announced one.

@@ -122,10 +122,9 @@ class NavigatorNode(Node):
             return
         episode, _ = self.unannounced
         self.unannounced = None
-        held = self.decider.held
-        if held is None or held.episode != episode:
-            return
         live = self.decider.live
+        if live is not None and live.episode == episode:
+            return  # announced after all (and answered then)
         self.reject("unannounced episode", f"ignored observation of episode {episode}: no such episode was announced "
                     f"on {self.resolve_topic_name(T.EPISODE)}" + (f"; serving episode {live.episode}" if live else ""))
 

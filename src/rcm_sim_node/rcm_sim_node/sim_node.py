@@ -17,7 +17,7 @@ import math
 import os
 import sys
 import time
-from collections import Counter, deque
+from collections import Counter
 from pathlib import Path
 
 from rclpy.node import Node
@@ -100,11 +100,10 @@ class SimNode(Node):
         self.pub_status = self.create_publisher(String, T.STATUS, T.qos(T.STATUS))
         self.create_subscription(T.msg_class(T.MOVE), T.MOVE, self.on_move, T.qos(T.MOVE))
         self.create_subscription(T.msg_class(T.SCORE), T.SCORE, self.on_score, T.qos(T.SCORE))
-        # volatile matches every reliable publisher; transient_local also gets a latched instruction
-        # published before this node started. A message both deliver is taken once (`seen`).
-        for latched in (False, True):
-            self.create_subscription(String, T.INSTRUCTION, self.on_instruction, T.qos(T.INSTRUCTION, latched))
-        self.seen: deque[tuple] = deque(maxlen=64)
+        # volatile: matches every reliable publisher, volatile or transient_local (a transient_local
+        # twin would also replay a goal latched before this node started, but every volatile publisher
+        # would then log an "incompatible QoS" warning)
+        self.create_subscription(String, T.INSTRUCTION, self.on_instruction, T.qos(T.INSTRUCTION))
         self.phase = "waiting" if dataset_mode else "idle"
         self.ready_since: float | None = None
         self.pending_obs: Observation | None = None
@@ -221,11 +220,7 @@ class SimNode(Node):
                 reason = reason or "the critic declined to score the instruction (see its status)"
             self.publish_result(self.sim.finish(status, reason, score.score))
 
-    def on_instruction(self, msg: String, info: dict) -> None:
-        key = (info.get("source_timestamp"), info.get("publication_sequence_number"), msg.data)
-        if key in self.seen:
-            return  # the same sample through the other subscription
-        self.seen.append(key)
+    def on_instruction(self, msg: String) -> None:
         try:
             text = normalize_instruction(msg.data)
         except InstructionError as e:
