@@ -380,3 +380,37 @@ def test_shipped_train_yaml_lists_the_defaults() -> None:
 
     path = Path(__file__).resolve().parents[1] / "src" / "rcm_trainer" / "config" / "train.yaml"
     assert yaml.safe_load(path.read_text()) == TrainConfig().to_dict()
+
+
+def test_student_forcing_learns_the_teacher_action_at_the_states_it_reaches(tiny_world: Path, tmp_path: Path) -> None:
+    from rcm_core.conventions import STOP
+    from rcm_trainer.context import Context
+    from rcm_trainer.supervised import train_supervised
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "common.precision=fp32"))
+    nav = ctx.new_navigator()
+    nav.eval()  # no dropout: the replayed decisions are the sampled ones
+    agent = ctx.agent(nav)
+    eps = ctx.dataset.splits["train"][:12]
+    ro = agent.rollout(ctx.env, eps, "sample", generator=torch.Generator().manual_seed(3))
+    seqs = ro.action_sequences()
+    # the teacher's action at every state the sampled walk reached, from the environment itself
+    obs, teacher = ctx.env.reset(eps), []
+    for t in range(len(ro.active)):
+        teacher.append(obs.teacher.copy())
+        obs = ctx.env.step([s[t] if t < len(s) else STOP for s in seqs])
+    replayed = agent.rollout(ctx.env, eps, "replay", replay=[[int(teacher[0][b])] for b in range(len(eps))])
+    # replaying the teacher's actions from the start gives -log pi(a*_0 | s_0) at the first state
+    first = torch.stack([ro.target_nll[0], replayed.target_nll[0]])
+    assert torch.allclose(first[0], first[1], atol=1e-5)
+    for t in range(len(ro.active)):
+        on = torch.from_numpy(ro.active[t])
+        same = on & torch.from_numpy(np.array([t < len(s) and s[t] == teacher[t][b] for b, s in enumerate(seqs)]))
+        # where the sampled action is the teacher's, the student-forcing target is its own log prob
+        assert torch.allclose(ro.target_nll[t][same], -ro.log_prob[t][same], atol=1e-5)
+    assert any(len(s) and s != [int(a[b]) for a in teacher][:len(s)] for b, s in enumerate(seqs))  # it strayed
+    ctx = Context.create(small_config(tiny_world, tmp_path / "sf", "supervised.feedback=sample",
+                                      "supervised.iterations=6", "supervised.lr=1e-3"))
+    result = train_supervised(ctx, ctx.new_navigator(), "sl_sample")
+    losses = [r["loss"] for r in result.history if "loss" in r]
+    assert result.iterations == 6 and np.isfinite(losses).all()

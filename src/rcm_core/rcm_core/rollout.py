@@ -61,7 +61,9 @@ class Rollout:
     """Per decision t (rows) and episode b (columns)."""
 
     log_prob: list[torch.Tensor] = field(default_factory=list)  # [B] log pi(a_t | s_t) of the action taken
-    target_nll: list[torch.Tensor] = field(default_factory=list)  # [B] -log pi(a*_t | s_t) (teacher/replay target)
+    # [B] -log pi(a*_t | s_t): the teacher's (or replayed) action at the states visited (0 without a
+    # goal); sampled and greedy rollouts record it when gradients are on (student forcing)
+    target_nll: list[torch.Tensor] = field(default_factory=list)
     entropy: list[torch.Tensor] = field(default_factory=list)
     active: list[np.ndarray] = field(default_factory=list)  # [B] bool: the episode was still running
     actions: list[np.ndarray] = field(default_factory=list)
@@ -164,6 +166,10 @@ class NavigatorAgent:
                 action = torch.zeros(b, dtype=torch.long, device=self.device).index_copy(0, rows, choice)
             else:
                 action = choice
+            if torch.is_grad_enabled():  # -log pi(a*_t | s_t) at the states the policy reached (student forcing)
+                teacher = torch.from_numpy(np.maximum(obs.teacher, 0)).to(self.device)
+                target = -logp.gather(1, teacher[:, None]).squeeze(1)  # rows is None with gradients
+                out.target_nll.append(torch.where(torch.from_numpy(obs.teacher >= 0).to(self.device), target, 0.0))
             out.log_prob.append(taken)
             out.entropy.append(entropy)
             out.active.append(active)

@@ -13,6 +13,7 @@ common:
   weight_decay: 0.0005
   eval_every: 25
   select_split: val_unseen
+  curve_splits: val_seen
   progress: true
 model:
   embedding_dim: 300
@@ -34,6 +35,7 @@ supervised:
   iterations: 100
   lr: 0.0001
   patience: 4
+  feedback: teacher
 rl:
   iterations: 60
   lr: 0.0001

@@ -72,6 +72,10 @@ class SupervisedConfig:
     iterations: int = 100
     lr: float = 1e-4
     patience: int = 4
+    # teacher: follow the shortest path (teacher forcing, as RCM's warm start); sample: follow actions
+    # sampled from the policy and learn the teacher's action at each state reached (student forcing,
+    # Speaker-Follower / R2R-EnvDrop)
+    feedback: str = "teacher"
 
 
 @dataclass

@@ -1,7 +1,8 @@
-"""Stage 3: supervised warm start with teacher forcing, L_sl = -E[log pi(a*_t | s_t)] (lr 1e-4).
+"""Stage 3: supervised warm start, L_sl = -E[log pi(a*_t | s_t)] (lr 1e-4).
 
-The agent follows the teacher action (the next step of the shortest path) and is trained to predict
-it at every step, STOP at the goal included.
+a*_t is the teacher action (the next step of the shortest path from where the agent is; STOP at the
+goal). With `feedback = teacher` the agent follows a*_t (teacher forcing); with `sample` it follows
+actions sampled from its own policy and learns a*_t at the states it reaches (student forcing).
 """
 
 from __future__ import annotations
@@ -14,8 +15,14 @@ from rcm_core.rollout import NavigatorAgent
 from .context import Context, FitResult, batches, fit
 
 
-def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode]) -> torch.Tensor:
-    ro = agent.rollout(ctx.env, batch, "teacher")
+FEEDBACK = ("teacher", "sample")
+
+
+def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback: str = "teacher",
+            generator: torch.Generator | None = None) -> torch.Tensor:
+    if feedback not in FEEDBACK:
+        raise ValueError(f"supervised.feedback {feedback!r} is not one of {FEEDBACK}")
+    ro = agent.rollout(ctx.env, batch, feedback, generator=generator)
     mask = ro.active_mask().to(ctx.device)
     return (torch.stack(ro.target_nll) * mask).sum() / mask.sum()
 
@@ -37,5 +44,7 @@ def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Epi
     agent = ctx.agent(model)
     data = ctx.dataset.splits["train"] + list(extra or [])
     it = batches(data, ctx.cfg.common.batch_size, ctx.rng(stage))
+    gen = torch.Generator().manual_seed(ctx.cfg.common.seed)
     return fit(ctx, stage, model, cfg.lr, cfg.iterations, cfg.patience,
-               lambda _: (sl_loss(agent, ctx, next(it)), {}), lambda: selection_score(ctx, model), "spl")
+               lambda _: (sl_loss(agent, ctx, next(it), cfg.feedback, gen), {}), lambda: selection_score(ctx, model),
+               "spl")
