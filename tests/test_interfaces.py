@@ -165,11 +165,16 @@ def test_encoder_refuses_bad_fields() -> None:
 
 def test_topics_are_relative_with_profiles() -> None:
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+    from rcm_interfaces_py.topics import DIAGNOSTICS, message_class, msg_class
     for name, spec in TOPICS.items():
-        assert not spec.name.startswith("/")
+        assert not spec.name.startswith("/") or name == DIAGNOSTICS  # /diagnostics: absolute by convention
+        assert msg_class(name).__name__ == spec.type_name.split("/")[-1]
         profile = qos(name)
         assert profile.reliability == ReliabilityPolicy.RELIABLE
         assert (profile.durability == DurabilityPolicy.TRANSIENT_LOCAL) == spec.latched
+    # a type name read from a bag imports nothing outside the message packages
+    assert message_class("os/msg/system") is None and message_class("std_msgs/msg/String").__name__ == "String"
+    assert message_class("std_msgs/srv/String") is None and message_class("geometry_msgs/msg/__init__") is None
 
 
 def test_parameter_files_match_the_declared_defaults() -> None:

@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from rcm_bringup.launch import Stack, ros_env, wait_for
+from rcm_bringup.launch import DiagnosticsListener, Stack, ros_env, wait_for
 from rcm_interfaces_py.results_log import read_results_log
 from test_stack_integration import offline_greedy
 
@@ -89,10 +89,12 @@ def test_ordinary_publishers_drive_free_episodes_and_a_late_navigator_gets_the_l
     results = tmp_path / "free.jsonl"
     stack = Stack(domain_id, tmp_path / "logs")
     latched = None
+    diag = DiagnosticsListener(domain_id).__enter__()
     try:
         sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "mode": "free",
                                   "critic_timeout_s": 0.2, "results_file": str(results)})
-        assert wait_for(lambda: "ready (free mode)" in sim.output(), 60), _logs(stack)
+        assert diag.wait_ready(["rcm_sim"], 60), _logs(stack)
+        assert diag.latest["rcm_sim"][1] == "idle: send an instruction" and diag.values("rcm_sim")["mode"] == "free"
         latched = subprocess.Popen([sys.executable, "-c", LATCHED_PUBLISHER, "walk to the door and stop", "60"],
                                    env=env)
         # the simulator takes the latched goal and waits for a navigator; one that starts later still
@@ -113,6 +115,7 @@ def test_ordinary_publishers_drive_free_episodes_and_a_late_navigator_gets_the_l
         assert "incompatible" not in sim.output().lower(), sim.output()
         assert sim.output().count("free episode") == 2
     finally:
+        diag.__exit__(None, None, None)
         if latched is not None:
             latched.kill()
             latched.wait()
@@ -150,8 +153,10 @@ def test_a_forged_observation_is_refused_while_the_live_episode_is_served(tiny_w
     n = 3
     stack = Stack(domain_id, tmp_path / "logs")
     forger = None
+    diag = DiagnosticsListener(domain_id).__enter__()
     try:
         nav = stack.start("navigator", {"checkpoint": str(tiny_models["navigator"])})
+        assert diag.wait_ready(["rcm_navigator"], 60), _logs(stack)  # readiness from /diagnostics
         forger = subprocess.Popen([sys.executable, "-c", FORGER, "60"], env=ros_env(domain_id),
                                   stdout=subprocess.PIPE, text=True)
         sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "num_episodes": n,
@@ -159,7 +164,12 @@ def test_a_forged_observation_is_refused_while_the_live_episode_is_served(tiny_w
                                   "results_file": str(results)})
         assert stack.wait("sim", 120) == 0, _logs(stack)
         assert wait_for(lambda: "ignored observation of episode 999" in nav.output(), 10), _logs(stack)
+        # machine-readable health: the refusal counted by reason, the decisions timed
+        assert wait_for(lambda: int(diag.values("rcm_navigator").get("rejected.unannounced episode", 0)) >= 1, 10)
+        assert float(diag.values("rcm_navigator")["latency_ms.p50"]) > 0.0
+        assert float(diag.values("rcm_sim")["latency_ms.p50"]) > 0.0, diag.latest
     finally:
+        diag.__exit__(None, None, None)
         if forger is not None:
             forger.kill()
         stack.stop_all()

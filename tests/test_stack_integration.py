@@ -67,6 +67,7 @@ def test_dataset_mode_parity_recorder_and_replay(tiny_world: Path, tiny_models: 
     meta = (run["bag"] / "metadata.yaml").read_text()
     assert "version: 9" in meta and "mcap" in meta and "transient_local" in meta.lower().replace("durability: 1", "")
     assert [r["instr_id"] for r in read_results(run["bag"])] == [e["instr_id"] for e in eps]
+    check_visualisation(run["bag"], tiny_world, run["results"])
     # replay as fast as possible into a fresh domain; a listener counts what arrives
     replay_domain = (domain_id + 45) % 90 + 10
     listener = subprocess.Popen([sys.executable, "-c", LISTENER, "observation", "3"], env=ros_env(replay_domain),
@@ -80,6 +81,47 @@ def test_dataset_mode_parity_recorder_and_replay(tiny_world: Path, tiny_models: 
     assert int(out.strip()) == counts["observation"], (out, counts, rep.stdout, rep.stderr)
     assert (tmp_path / "summary" / "episode.png").stat().st_size > 1000
     assert "| 1 |" in (tmp_path / "summary" / "summary.md").read_text()
+
+
+def check_visualisation(bag: Path, data: Path, results: list[dict]) -> None:
+    """The bag's standard visualisation topics show the run: the poses follow the episodes'
+    trajectories in order, the markers draw each house's whole graph, all stamped in frame map."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    ds = R2RDataset(data, ("val_unseen",), load_features=False)
+    by_id = {e.instr_id: e for e in ds.splits["val_unseen"]}
+    poses, markers, paths = [], [], []
+    with Reader(bag) as reader:
+        for conn, _, raw in reader.messages():
+            topic = conn.topic.lstrip("/")
+            if topic in ("pose", "map_markers", "path"):
+                msg = store.deserialize_cdr(raw, conn.msgtype)
+                {"pose": poses, "map_markers": markers, "path": paths}[topic].append(msg)
+    assert poses and markers and paths
+    assert {p.header.frame_id for p in poses + markers[0].markers[:1] + paths} == {"map"}
+    assert all(p.header.stamp.sec > 0 for p in poses)
+
+    def collapse(points: list) -> list:
+        return [p for k, p in enumerate(points) if k == 0 or not np.allclose(p, points[k - 1])]
+
+    walked = []
+    for r in results:
+        g = ds.graph(by_id[r["instr_id"]].scan)
+        walked += [g.positions[g.index[t[0]]] for t in r["trajectory"]]
+    seen = [np.array([p.pose.position.x, p.pose.position.y, p.pose.position.z]) for p in poses]
+    assert len(collapse(seen)) == len(collapse(walked)) and np.allclose(collapse(seen), collapse(walked))
+    for array in markers:
+        scan = array.markers[1].ns
+        g = ds.graph(scan)
+        spheres = next(m for m in array.markers if m.type == 7)  # SPHERE_LIST
+        lines = next(m for m in array.markers if m.type == 5)  # LINE_LIST
+        assert len(spheres.points) == len(g.ids)
+        assert len(lines.points) == 2 * sum(len(n) for n in g.neighbors) // 2
+        assert array.markers[0].action == 3  # DELETEALL: a new house replaces the last
+        assert any(m.type == 9 and m.text for m in array.markers)  # room labels (TEXT_VIEW_FACING)
+    assert {m.markers[1].ns for m in markers} == {by_id[r["instr_id"]].scan for r in results}
 
 
 LISTENER = """

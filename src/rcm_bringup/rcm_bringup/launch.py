@@ -110,3 +110,55 @@ def wait_for(predicate, timeout: float, period: float = 0.05) -> bool:
             return True
         time.sleep(period)
     return predicate()
+
+
+class DiagnosticsListener:
+    """Reads /diagnostics of a domain in this process (its own rclpy context and spinning thread): the
+    latest (level, message, key-values) of each node, so a launcher or a test waits for readiness from
+    the nodes' health, not from their log lines.
+
+        with DiagnosticsListener(domain_id) as diag:
+            diag.wait_ready(["rcm_sim", "rcm_navigator"], 60)
+    """
+
+    def __init__(self, domain_id: int) -> None:
+        self.domain_id = domain_id
+        self.latest: dict[str, tuple[int, str, dict[str, str]]] = {}
+
+    def __enter__(self) -> DiagnosticsListener:
+        import threading
+
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rcm_interfaces_py.diagnostics import status_values
+
+        from rcm_interfaces_py import topics as T
+
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=self.domain_id)
+        self.node = rclpy.create_node("rcm_diagnostics_listener", context=self.context)
+
+        def on_diagnostics(msg: DiagnosticArray) -> None:
+            for name, level, text, values in status_values(msg):
+                self.latest[name] = (level, text, values)
+
+        self.node.create_subscription(DiagnosticArray, T.DIAGNOSTICS, on_diagnostics, T.qos(T.DIAGNOSTICS))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.executor.shutdown()
+        self.thread.join(5.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+    def values(self, name: str) -> dict[str, str]:
+        return self.latest.get(name, (0, "", {}))[2]
+
+    def wait_ready(self, names: list[str], timeout: float) -> bool:
+        return wait_for(lambda: all(self.values(n).get("ready") == "true" for n in names), timeout)

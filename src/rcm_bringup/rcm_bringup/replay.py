@@ -96,9 +96,7 @@ def replay(bag: Path, fast: bool, ros_args: list[str], wait_s: float = 5.0) -> i
         with Reader(bag) as reader:
             pubs = {}
             for c in reader.connections:
-                name = c.msgtype.split("/")[-1]
-                from std_msgs import msg as std
-                cls = getattr(std, name, None) if c.msgtype.startswith("std_msgs/") else None
+                cls = T.message_class(c.msgtype)
                 if cls is None:
                     continue
                 qos_list = c.ext.offered_qos_profiles

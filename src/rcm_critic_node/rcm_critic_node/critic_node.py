@@ -14,14 +14,16 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 from rclpy.node import Node
 from rcm_core.checkpoint import CheckpointError
 from rcm_core.conventions import MIN_KNOWN_SHARE
 from rcm_core.vocabulary import coverage
 from rcm_interfaces_py.codecs import MessageError, decode_trajectory, encode_score
+from rcm_interfaces_py.diagnostics import Health
 from rcm_interfaces_py.messages import MAX_SCORE_BATCH, CompletedTrajectory, CriticScore
-from rcm_interfaces_py.runner import declare_parameters, run_node
+from rcm_interfaces_py.runner import declare_parameters, publish_diagnostics, run_node
 from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
@@ -46,9 +48,15 @@ class CriticNode(Node):
         self.pub_status = self.create_publisher(String, T.STATUS, T.qos(T.STATUS))
         self.create_subscription(T.msg_class(T.TRAJECTORY), T.TRAJECTORY, self.on_trajectory, T.qos(T.TRAJECTORY))
         self.create_service(ScoreTrajectory, T.SCORE_SERVICE, self.on_score_request)
+        self.health = Health("rcm_critic")  # /diagnostics: declined and rejected input, scoring latency
+        self.health.ready = True
+        self.health.values = {"scored": "0", "feature_dim": str(self.scorer.feature_dim)}
+        publish_diagnostics(self, self.health, lambda: "scoring trajectories")
         self.get_logger().info(f"ready: {self.scorer.path} (D = {self.scorer.feature_dim})")
 
-    def status(self, text: str) -> None:
+    def status(self, text: str, reason: str | None = None) -> None:
+        if reason:
+            self.health.rejected[reason] += 1
         self.get_logger().warning(text)
         self.pub_status.publish(String(data=f"critic: {text}"))
 
@@ -57,15 +65,20 @@ class CriticNode(Node):
         return coverage(self.scorer.vocab, instruction).refusal(float(self.p["min_known_share"]))
 
     def on_trajectory(self, msg) -> None:
+        start = time.perf_counter()
         try:
             traj = decode_trajectory(msg, expected_dim=self.scorer.feature_dim)
             refusal = self.unreadable(traj.instruction)
             score = math.nan if refusal else self.scorer.score(traj.panoramas, traj.actions, traj.instruction)
         except (MessageError, ValueError) as e:
-            self.status(f"ignored trajectory: {e}")
+            self.status(f"ignored trajectory: {e}", "trajectory")
             return
         if refusal:
-            self.status(f"not scoring episode {traj.episode} ({traj.instr_id}): {refusal}")
+            self.status(f"not scoring episode {traj.episode} ({traj.instr_id}): {refusal}", "unreadable instruction")
+        else:
+            self.health.latencies.append(time.perf_counter() - start)
+            self.health.values["scored"] = str(int(self.health.values["scored"]) + 1)
+        self.health.episode = traj.episode
         self.pub_score.publish(encode_score(CriticScore(traj.episode, traj.instr_id, score)))
 
     def on_score_request(self, request, response):
@@ -86,7 +99,7 @@ class CriticNode(Node):
             scores, log_probs, tokens = self.scorer.score_batch([(t.panoramas, t.actions, t.instruction)
                                                                  for t in trajs])
         except (MessageError, ValueError) as e:
-            self.status(f"rejected {T.SCORE_SERVICE} request: {e}")
+            self.status(f"rejected {T.SCORE_SERVICE} request: {e}", "service request")
             response.ok, response.reason = False, str(e)
             return response
         response.ok, response.scores, response.log_probs, response.tokens = True, scores, log_probs, tokens

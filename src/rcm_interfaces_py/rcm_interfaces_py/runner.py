@@ -76,3 +76,19 @@ def run_node(program: str, factory: Callable[[], object], errors: tuple[type[Bas
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+
+
+def publish_diagnostics(node, health, describe: Callable[[], str], period_s: float = 1.0) -> None:
+    """Publish `health` (diagnostics.Health) on /diagnostics every `period_s`, with `describe()` as its
+    message, and once right away (a launcher waiting for readiness need not wait a period)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from . import topics as T
+
+    pub = node.create_publisher(DiagnosticArray, T.DIAGNOSTICS, T.qos(T.DIAGNOSTICS))
+
+    def tick() -> None:
+        pub.publish(health.message(node.get_clock().now().to_msg(), describe()))
+
+    node.create_timer(period_s, tick)
+    tick()

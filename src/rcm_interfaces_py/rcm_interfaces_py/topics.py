@@ -15,6 +15,12 @@
   volatile score was then lost to the bag; the simulator takes only the score of the episode it is
   scoring, so a late joiner's history does not disturb it).
 - trajectory / status: reliable, volatile.
+- pose (geometry_msgs/PoseStamped), path (nav_msgs/Path: the episode walked so far), reference_path
+  (nav_msgs/Path: the dataset episode's reference; empty in free mode) and map_markers
+  (visualization_msgs/MarkerArray: the house's graph, room labels, the goal), all in frame `map`
+  (visualization.py); the paths and markers latched (depth 1), so a display that opens late shows them.
+- /diagnostics (diagnostic_msgs/DiagnosticArray): each node's health at 1 Hz, the ROS convention's
+  absolute topic (diagnostics.py).
 """
 
 from __future__ import annotations
@@ -29,6 +35,11 @@ RESULT = "episode_result"
 TRAJECTORY = "trajectory"
 SCORE = "critic_score"
 STATUS = "status"
+POSE = "pose"
+PATH = "path"
+REFERENCE_PATH = "reference_path"
+MARKERS = "map_markers"
+DIAGNOSTICS = "/diagnostics"
 SCORE_SERVICE = "score_trajectory"
 
 
@@ -49,7 +60,14 @@ TOPICS: dict[str, TopicSpec] = {
     TRAJECTORY: TopicSpec(TRAJECTORY, "std_msgs/msg/Float32MultiArray", False, 10),
     SCORE: TopicSpec(SCORE, "std_msgs/msg/Float64MultiArray", True, 50),
     STATUS: TopicSpec(STATUS, "std_msgs/msg/String", False, 50),
+    POSE: TopicSpec(POSE, "geometry_msgs/msg/PoseStamped", False, 10),
+    PATH: TopicSpec(PATH, "nav_msgs/msg/Path", True, 1),
+    REFERENCE_PATH: TopicSpec(REFERENCE_PATH, "nav_msgs/msg/Path", True, 1),
+    MARKERS: TopicSpec(MARKERS, "visualization_msgs/msg/MarkerArray", True, 1),
+    DIAGNOSTICS: TopicSpec(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", False, 10),
 }
+# the message packages a type name may come from (a bag's type names are input: nothing else is imported)
+MESSAGE_PACKAGES = ("std_msgs", "geometry_msgs", "nav_msgs", "visualization_msgs", "diagnostic_msgs")
 
 
 def qos(name: str, latched: bool | None = None):
@@ -64,6 +82,15 @@ def qos(name: str, latched: bool | None = None):
 
 
 def msg_class(name: str):
-    from std_msgs import msg
+    return message_class(TOPICS[name].type_name)
 
-    return getattr(msg, TOPICS[name].type_name.split("/")[-1])
+
+def message_class(type_name: str):
+    """The Python class of a ROS type name ("pkg/msg/Name") from MESSAGE_PACKAGES, or None."""
+    import importlib
+
+    pkg, kind, name = (type_name.split("/") + ["", ""])[:3]
+    if pkg not in MESSAGE_PACKAGES or kind != "msg" or not (name.isidentifier() and name[:1].isupper()):
+        return None
+    cls = getattr(importlib.import_module(f"{pkg}.msg"), name, None)
+    return cls if isinstance(cls, type) else None

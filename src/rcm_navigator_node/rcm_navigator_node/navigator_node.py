@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import sys
 import time
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -25,8 +24,9 @@ from rcm_core.checkpoint import CheckpointError
 from rcm_core.conventions import MIN_KNOWN_SHARE
 from rcm_core.errors import DataError
 from rcm_interfaces_py.codecs import MessageError, decode_episode, decode_observation, encode_move, encode_trajectory
+from rcm_interfaces_py.diagnostics import Health
 from rcm_interfaces_py.messages import MAX_SCORE_BATCH, CompletedTrajectory, InstructionError
-from rcm_interfaces_py.runner import declare_parameters, run_node
+from rcm_interfaces_py.runner import declare_parameters, publish_diagnostics, run_node
 from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
@@ -67,7 +67,7 @@ class NavigatorNode(Node):
                                   BeamConfig(int(p["beam_size"]), float(p["speaker_weight"])))
         self.decider = Decider(p["checkpoint"] or None, p["decision_mode"], int(p["seed"]), p["device"], planner,
                                float(p["min_known_share"]))
-        self.rejected: Counter[str] = Counter()  # messages not acted on, by reason
+        self.health = Health("rcm_navigator")  # /diagnostics: rejected messages by reason, decision latency
         self.unannounced: tuple[int, float] | None = None  # (episode, first seen) of a held observation
         self.scorer = self.create_client(ScoreTrajectory, T.SCORE_SERVICE)
         self.scoring = None  # (future, deadline, ScoringRequest) of the critic request in flight
@@ -77,8 +77,18 @@ class NavigatorNode(Node):
         self.pub_status = self.create_publisher(String, T.STATUS, T.qos(T.STATUS))
         self.create_subscription(T.msg_class(T.EPISODE), T.EPISODE, self.on_episode, T.qos(T.EPISODE))
         self.create_subscription(T.msg_class(T.OBSERVATION), T.OBSERVATION, self.on_observation, T.qos(T.OBSERVATION))
+        self.health.ready = True
+        self.health.values = {"mode": p["decision_mode"], "feature_dim": str(self.decider.feature_dim)}
+        publish_diagnostics(self, self.health, self.describe)
         self.status(f"ready: {self.decider.checkpoint} (D = {self.decider.feature_dim}, {p['decision_mode']})",
                     warn=False)
+
+    def describe(self) -> str:
+        live = self.decider.live
+        self.health.episode = live.episode if live is not None else None
+        if live is None:
+            return "waiting for an episode announcement"
+        return f"refusing episode {live.episode}" if self.decider.refusal else f"serving episode {live.episode}"
 
     def status(self, text: str, warn: bool = True) -> None:
         if warn:  # separate call sites: rclpy refuses one call site logging at two severities
@@ -88,7 +98,7 @@ class NavigatorNode(Node):
         self.pub_status.publish(String(data=f"navigator: {text}"))
 
     def reject(self, reason: str, text: str) -> None:
-        self.rejected[reason] += 1
+        self.health.rejected[reason] += 1
         self.status(text)
 
     def on_episode(self, msg) -> None:
@@ -99,18 +109,21 @@ class NavigatorNode(Node):
             self.reject("episode", f"ignored episode announcement: {e}")
             return
         if self.decider.live is not before and self.decider.refusal is not None:
-            self.rejected["refused instruction"] += 1
+            self.health.rejected["refused instruction"] += 1
         if self.unannounced is not None and self.unannounced[0] == self.decider.live.episode:
             self.unannounced = None  # the held observation was answered
         self.act(decision)
 
     def on_observation(self, msg) -> None:
+        start = time.perf_counter()
         try:
             obs = decode_observation(msg, expected_dim=self.decider.feature_dim)
             decision = self.decider.decide(obs)
         except (MessageError, ValueError) as e:
             self.reject("observation", f"ignored observation: {e}")
             return
+        if decision.move is not None:
+            self.health.latencies.append(time.perf_counter() - start)  # decode + decide
         if decision.waiting == WAIT_EPISODE and (self.unannounced is None or self.unannounced[0] != obs.episode):
             self.unannounced = (obs.episode, time.monotonic())
         self.act(decision)

@@ -17,7 +17,6 @@ import math
 import os
 import sys
 import time
-from collections import Counter
 from pathlib import Path
 
 from rclpy.node import Node
@@ -32,9 +31,11 @@ from rcm_interfaces_py.codecs import (
     encode_result,
     encode_trajectory,
 )
+from rcm_interfaces_py.diagnostics import Health
 from rcm_interfaces_py.messages import MAX_STEPS, InstructionError, Observation, normalize_instruction
 from rcm_interfaces_py.results_log import ResultsLog, add_metrics, summary_line
-from rcm_interfaces_py.runner import declare_parameters, run_node
+from rcm_interfaces_py.runner import declare_parameters, publish_diagnostics, run_node
+from rcm_interfaces_py.visualization import graph_markers, path_message, pose_stamped
 from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
@@ -113,7 +114,12 @@ class SimNode(Node):
         self.episode_latencies: list[float] = []  # this episode's decisions only
         self.sums: dict[str, float] = {}
         self.counts: dict[str, int] = {}
-        self.rejected: Counter[str] = Counter()  # messages not acted on, by reason
+        self.health = Health("rcm_sim")  # /diagnostics: rejected messages by reason, decision latency
+        self.pub_pose = self.create_publisher(T.msg_class(T.POSE), T.POSE, T.qos(T.POSE))
+        self.pub_path = self.create_publisher(T.msg_class(T.PATH), T.PATH, T.qos(T.PATH))
+        self.pub_reference = self.create_publisher(T.msg_class(T.REFERENCE_PATH), T.REFERENCE_PATH,
+                                                   T.qos(T.REFERENCE_PATH))
+        self.pub_markers = self.create_publisher(T.msg_class(T.MARKERS), T.MARKERS, T.qos(T.MARKERS))
         self.obs_sent = self.obs_resent = 0.0
         self.last_obs_msg = None
         self.published = {"observation": 0, "moves_received": 0, "episode": 0, "trajectory": 0,
@@ -121,6 +127,9 @@ class SimNode(Node):
         self.finished_episodes = 0
         self.done = False
         self.create_timer(0.02, self.tick)
+        self.health.ready = True
+        self.health.values = {"mode": p["mode"], "split": p["split"] if dataset_mode else "-"}
+        publish_diagnostics(self, self.health, self.describe)
         self.status(f"ready: {len(self.sim.queue)} episodes of {p['split']} from {data}" if dataset_mode
                     else f"ready (free mode): send an instruction on {self.resolve_topic_name(T.INSTRUCTION)}")
 
@@ -133,6 +142,7 @@ class SimNode(Node):
         self.pub_status.publish(String(data=text))
 
     def publish_obs(self, obs: Observation) -> None:
+        self.show_pose()
         self.obs_sent = self.obs_resent = time.perf_counter()
         self.last_obs_msg = encode_observation(obs)
         self.pub_obs.publish(self.last_obs_msg)
@@ -140,10 +150,31 @@ class SimNode(Node):
         self.phase = "acting"
         self.deadline = time.monotonic() + float(self.p["move_timeout_s"])
 
+    def describe(self) -> str:
+        """The /diagnostics message: what the simulator is doing."""
+        self.health.episode = self.sim.active.serial if self.sim.active is not None else None
+        self.health.values["phase"] = self.phase
+        self.health.values["episodes_finished"] = str(self.finished_episodes)
+        return {"waiting": "waiting for a navigator", "idle": "idle: send an instruction",
+                "finished": "finished"}.get(self.phase, f"serving episode {self.health.episode}")
+
     def announce(self) -> None:
-        """Latch the active episode on `episode`: the navigator follows its instruction and no other."""
+        """Latch the active episode on `episode` (the navigator follows its instruction and no other),
+        and show its house, goal and reference path on the visualisation topics."""
         self.pub_episode.publish(encode_episode(self.sim.announcement()))
         self.published["episode"] += 1
+        stamp = self.get_clock().now().to_msg()
+        scene = self.sim.scene()
+        self.pub_markers.publish(graph_markers(stamp, scene.scan, scene.positions, scene.edges, scene.rooms,
+                                               scene.goal))
+        self.pub_reference.publish(path_message(stamp, scene.reference))
+
+    def show_pose(self) -> None:
+        """The agent's pose and the path walked so far, in the map frame."""
+        stamp = self.get_clock().now().to_msg()
+        walked = self.sim.poses_walked()
+        self.pub_pose.publish(pose_stamped(stamp, *walked[-1]))
+        self.pub_path.publish(path_message(stamp, walked))
 
     def start_next(self) -> None:
         nxt = self.sim.start_next()
@@ -158,6 +189,7 @@ class SimNode(Node):
         self.publish_obs(obs)
 
     def end_episode(self, status: str, reason: str = "") -> None:
+        self.show_pose()  # where it ended (a final move has no observation)
         traj = self.sim.trajectory()
         if status == "refused":
             reason = reason or "the navigator refused the episode's instruction (see its status)"
@@ -188,7 +220,7 @@ class SimNode(Node):
         self.deadline = time.monotonic()
 
     def reject(self, reason: str, text: str) -> None:
-        self.rejected[reason] += 1
+        self.health.rejected[reason] += 1
         self.status(text, warn=True)
 
     # ------------------------------------------------------------ callbacks
@@ -202,6 +234,7 @@ class SimNode(Node):
             self.reject("move", f"rejected move: {e}")
             return
         self.episode_latencies.append(received - self.obs_sent)  # observation published -> its move received
+        self.health.latencies.append(received - self.obs_sent)
         if obs is not None:
             self.publish_obs(obs)
         else:

@@ -8,13 +8,16 @@ panorama with orientation and the action taken) and the result with the official
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from rcm_core.conventions import NUM_VIEWS, STOP, input_dim
 from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.env import PanoramicEnv
+from rcm_core.geometry import direction
 from rcm_core.metrics import path_length, score_episode
 from rcm_interfaces_py.messages import (
     REFUSE,
@@ -28,6 +31,38 @@ from rcm_interfaces_py.messages import (
     instruction_key,
     normalize_instruction,
 )
+
+MAX_SCENE_BYTES = 32 << 20  # bound on a scene file read for room labels
+
+
+@dataclass(frozen=True)
+class SceneView:
+    """What the visualisation topics show of the active episode's house."""
+
+    scan: str
+    positions: np.ndarray  # [N, 3] metres
+    edges: list[tuple[int, int]]
+    rooms: list[tuple[str, list[int]]]  # (label, viewpoint indices) per room; empty without a scene file
+    goal: int | None  # the reference path's end (dataset mode)
+    reference: list[tuple[np.ndarray, float]]  # (xyz, heading) along the reference path; [] in free mode
+
+
+def room_labels(scenes_dir: Path, scan: str, index: dict[str, int]) -> list[tuple[str, list[int]]]:
+    """(region, viewpoint indices) per room from `<scenes_dir>/<scan>.json` (the procedural world writes
+    it; R2R has no such file: then no labels). A malformed file gives no labels, not an error."""
+    path = scenes_dir / f"{scan}.json"
+    try:
+        if not path.is_file() or path.stat().st_size > MAX_SCENE_BYTES:
+            return []
+        scene = json.loads(path.read_text())
+        members: dict[int, list[int]] = {}
+        for vp, info in scene["viewpoints"].items():
+            if vp in index:
+                members.setdefault(int(info["room"]), []).append(index[vp])
+        return [(str(room["region"]), members[int(room["index"])]) for room in scene["rooms"]
+                if int(room["index"]) in members]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
 
 
 class MoveRejected(ValueError):
@@ -63,6 +98,7 @@ class Simulator:
         self.serial = 0
         self.active: ActiveEpisode | None = None
         self.last_position: tuple[str, str, float] | None = None  # (scan, viewpoint, heading)
+        self._rooms: dict[str, list[tuple[str, list[int]]]] = {}
 
     # ------------------------------------------------------------ episodes
     @property
@@ -157,6 +193,28 @@ class Simulator:
 
     def viewpoints(self) -> list[str]:
         return [t[0] for t in self.env.states[0].trajectory]
+
+    def poses_walked(self) -> list[tuple[np.ndarray, float]]:
+        """(xyz, heading) of the active (or just finished) episode's trajectory, start first."""
+        g = self.dataset.graph(self.env.states[0].episode.scan)
+        return [(g.positions[g.index[vp]], heading) for vp, heading, _ in self.env.states[0].trajectory]
+
+    def scene(self) -> SceneView:
+        """The active episode's house for the visualisation topics (room labels cached per scan)."""
+        ep = self.active.episode
+        g = self.dataset.graph(ep.scan)
+        if ep.scan not in self._rooms:
+            self._rooms[ep.scan] = room_labels(self.dataset.connectivity_dir.parent / "scenes", ep.scan, g.index)
+        edges = [(i, j) for i, nbrs in enumerate(g.neighbors) for j in nbrs if i < j]
+        reference = []
+        if not self.active.free and ep.goal is not None:
+            idx = [g.index[v] for v in ep.path]
+            for k, i in enumerate(idx):  # each pose faces the next viewpoint (the last keeps the previous heading)
+                a, b = (i, idx[k + 1]) if k + 1 < len(idx) else (idx[k - 1], i) if k else (i, i)
+                heading = direction(g.positions[a], g.positions[b])[0] if a != b else ep.heading
+                reference.append((g.positions[i], heading))
+        goal = g.index[ep.goal] if not self.active.free and ep.goal is not None else None
+        return SceneView(ep.scan, g.positions, edges, self._rooms[ep.scan], goal, reference)
 
     def finish(self, status: str, reason: str = "", critic_score: float = math.nan) -> EpisodeResult:
         """End the active episode with `status` ("stopped", "step_limit", "timeout", "refused", "superseded")

@@ -14,7 +14,6 @@ from rcm_core.rollout import NavigatorAgent
 
 from .context import Context, FitResult, batches, fit
 
-
 FEEDBACK = ("teacher", "sample")
 
 
