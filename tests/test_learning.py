@@ -359,11 +359,12 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     for row in COMPARISON_ROWS:
         assert "test" in tables["aggregate"][row], row
     assert len(tables["findings"]) == 6 and all(isinstance(f["holds"], bool) for f in tables["findings"])
-    for png in ("training_curves.png", "intrinsic_reward_histogram.png", "episodes_val_unseen.png"):
+    for png in ("training_curves.png", "intrinsic_reward_histogram.png", "episodes_val_unseen.png",
+                "critic_roc_val_unseen.png"):
         assert (tmp_path / "results" / png).stat().st_size > 10_000, png
     first = (tmp_path / "results" / "tables.md").read_text()
     assert "| RCM | " in first and "| + beam search | " in first
-    assert "## Language use" in first
+    assert "## Language use" in first and "| ROC AUC of R_intr (val_unseen) | " in first
     for row in ("RCM", "Speaker-Follower", "RCM + SIL (unseen)"):
         for summary in tables["per_seed"]:
             figures = summary["language"][row]["val_unseen"]
@@ -414,3 +415,27 @@ def test_student_forcing_learns_the_teacher_action_at_the_states_it_reaches(tiny
     result = train_supervised(ctx, ctx.new_navigator(), "sl_sample")
     losses = [r["loss"] for r in result.history if "loss" in r]
     assert result.iterations == 6 and np.isfinite(losses).all()
+
+
+def test_roc_auc_is_the_share_of_correctly_ordered_pairs(tiny_world: Path, tiny_models: dict, tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.critic_check import critic_separation, roc_auc, roc_points
+
+    rng = np.random.default_rng(0)
+    scores = rng.integers(0, 6, 60).astype(float)  # many ties
+    positive = rng.random(60) < 0.4
+    pairs = [(p, n) for p in scores[positive] for n in scores[~positive]]
+    brute = sum(1.0 if p > n else 0.5 if p == n else 0.0 for p, n in pairs) / len(pairs)
+    assert roc_auc(scores, positive) == pytest.approx(brute)
+    assert roc_auc([3.0, 2.0, 1.0], [True, False, False]) == 1.0 and roc_auc([1.0, 2.0], [True, False]) == 0.0
+    assert np.isnan(roc_auc([1.0, 2.0], [True, True]))
+    fpr, tpr = roc_points(scores, positive)
+    assert (fpr[0], tpr[0], fpr[-1], tpr[-1]) == (0.0, 0.0, 1.0, 1.0)
+    assert np.trapezoid(tpr, fpr) == pytest.approx(brute, abs=0.05)  # ties make the step curve differ slightly
+    ctx = Context.create(small_config(tiny_world, tmp_path))
+    check = critic_separation(ctx, ctx.load_navigator(tiny_models["navigator"]), ctx.load_critic(tiny_models["critic"]),
+                              "val_unseen")
+    assert check["episodes"] == len(ctx.dataset.splits["val_unseen"]) == len(check["scores"]) == len(check["results"])
+    assert all(0.0 <= r <= 1.0 for r in check["scores"])
+    assert check["successes"] == sum(check["success"])
+    assert np.isnan(check["auc"]) or 0.0 <= check["auc"] <= 1.0

@@ -7,6 +7,7 @@
     rcm_train sil --init runs/x/rl.pt --critic C --split train --save runs/x/sil.pt
     rcm_train evaluate --checkpoint runs/x/rl.pt --split val_unseen [--mode greedy|sample|beam --critic C]
     rcm_train language --checkpoint runs/x/rl.pt [--splits val_seen val_unseen]   # does it read the words?
+    rcm_train critic-check --checkpoint runs/x/sl.pt --critic C [--plot roc.png]  # does the critic tell?
 
 Options shared by all: --config YAML, --set stage.key=value (repeatable), --data, --out, --seed,
 --device. Under `torchrun --nproc_per_node N` the stages train data-parallel (gloo on CPU, nccl on GPU).
@@ -26,7 +27,6 @@ import numpy as np
 import torch
 import torch.distributed as dist
 from rcm_core.checkpoint import CheckpointError
-from rcm_core.conventions import EVAL_CHUNK
 from rcm_core.errors import DataError
 from rcm_core.metrics import evaluate, format_table, parse_results
 
@@ -73,6 +73,11 @@ def _parser() -> argparse.ArgumentParser:
     p = add("language", "the language-use check of a navigator: own vs another path's instruction, no vision")
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--splits", nargs="+", default=["val_seen", "val_unseen"])
+    p = add("critic-check", "ROC AUC of the critic's R_intr: a navigator's successful vs failed trajectories")
+    p.add_argument("--checkpoint", type=Path, required=True, help="the navigator whose trajectories are scored")
+    p.add_argument("--critic", type=Path, required=True)
+    p.add_argument("--split", default="val_unseen")
+    p.add_argument("--plot", type=Path, help="write the ROC curve here (PNG)")
     p = sub.add_parser("export", help="store a checkpoint with float16 weights (what the nodes ship)")
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--kind", choices=("navigator", "critic"), required=True)
@@ -155,6 +160,16 @@ def _run(args: argparse.Namespace, cfg) -> int:
                   "paths with one trajectory "
                   f"{100 * f['paths_one_trajectory']:.0f} %")
         print(json.dumps(figures))
+    elif args.command == "critic-check":
+        from .critic_check import critic_separation
+        check = critic_separation(ctx, ctx.load_navigator(args.checkpoint), ctx.load_critic(args.critic), args.split)
+        print(f"{args.split}: ROC AUC of R_intr {check['auc']:.3f} ({check['successes']} successes of "
+              f"{check['episodes']}; mean R_intr {check['mean_r_success']:.3f} success, "
+              f"{check['mean_r_failure']:.3f} failure)")
+        if args.plot:
+            from .plots import critic_roc
+            critic_roc(check, args.plot)
+        print(json.dumps({k: v for k, v in check.items() if k not in ("scores", "success", "results")}))
     elif args.command == "evaluate":
         model = ctx.load_navigator(args.checkpoint)
         if args.mode == "beam":
@@ -210,8 +225,8 @@ def make_plots(cfg, seed: int, base: Path, results_dir: Path) -> None:
     import copy
 
     from .context import Context
-    from .critic_stage import critic_scores
-    from .plots import episode_drawings, reward_histogram, training_curves
+    from .critic_check import critic_separation
+    from .plots import critic_roc, episode_drawings, reward_histogram, training_curves
 
     run = base / f"seed{seed}"
     cfg = copy.deepcopy(cfg)
@@ -219,20 +234,17 @@ def make_plots(cfg, seed: int, base: Path, results_dir: Path) -> None:
     ctx = Context.create(cfg)
     training_curves(run, results_dir / "training_curves.png")
     model, critic = ctx.load_navigator(run / "rl_rcm.pt"), ctx.load_critic(run / "critic.pt")
-    agent = ctx.agent(model)
-    model.eval()
+    # the critic's ROC on the supervised navigator's val_unseen trajectories (the pipeline's critic check)
+    checked = run / "critic_check_val_unseen.json"
+    if checked.exists():
+        critic_roc(json.loads(checked.read_text()), results_dir / "critic_roc_val_unseen.png")
     hist = {}
     for split in ("val_seen", "val_unseen"):
         eps = ctx.dataset.splits[split]
-        rewards, results = [], []
-        with torch.no_grad():
-            for i in range(0, len(eps), EVAL_CHUNK):
-                chunk = eps[i:i + EVAL_CHUNK]
-                ro = agent.rollout(ctx.env, chunk, "greedy", record_critic=True)
-                rewards.append(critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in chunk]))
-                results += ro.results
+        check = critic_separation(ctx, model, critic, split)
+        results = check["results"]
         _, scores = evaluate(parse_results(None, results), ctx.dataset, split)
-        hist[split] = (torch.cat(rewards).cpu().numpy(), np.array([s.success > 0 for s in scores]))
+        hist[split] = (np.array(check["scores"]), np.array(check["success"]))
         if split == "val_unseen":
             by_id = {s.instr_id: s.as_dict() for s in scores}
             traj = {r["instr_id"]: [t[0] for t in r["trajectory"]] for r in results}

@@ -25,6 +25,7 @@ from .augment import augmented_episodes
 from .beam_eval import beam_search
 from .config import TrainConfig
 from .context import Context
+from .critic_check import critic_separation
 from .critic_stage import pretrain_critic
 from .language_use import language_use, navigator_walker
 from .reinforce import train_rl
@@ -107,6 +108,11 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
         return navigator(name, build)
 
     sl_rcm = sl("sl_rcm", True, aug)
+    # does the critic tell the supervised navigator's successes from its failures? (ROC AUC of R_intr)
+    check = timed("critic check", lambda: critic_separation(ctx, sl_rcm, critic, "val_unseen"))
+    (ctx.out / "critic_check_val_unseen.json").write_text(json.dumps({k: v for k, v in check.items()
+                                                                      if k != "results"}))
+    info["critic_check"] = {k: v for k, v in check.items() if k not in ("scores", "success", "results")}
     sl_s2s_aug = sl("sl_seq2seq_aug", False, aug)
     sl_s2s = sl("sl_seq2seq", False, [])
     rcm = rl("rl_rcm", sl_rcm)

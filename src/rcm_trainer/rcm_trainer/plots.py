@@ -18,6 +18,24 @@ STAGE_ORDER = ("critic", "sl_rcm", "sl_seq2seq_aug", "sl_seq2seq", "rl_rcm", "rl
                "sil_train", "sil_unseen_val", "sil_unseen_test")
 
 
+def critic_roc(check: dict, out: Path) -> Path:
+    """ROC curve of R_intr separating a navigator's successful from failed trajectories (critic_check)."""
+    from .critic_check import roc_points
+
+    fpr, tpr = roc_points(np.array(check["scores"]), np.array(check["success"]))
+    fig, ax = plt.subplots(figsize=(4, 4))
+    ax.plot(fpr, tpr, lw=1.5, label=f"AUC {check['auc']:.3f}")
+    ax.plot([0, 1], [0, 1], "--", color="grey", lw=0.8)
+    ax.set_xlabel("false positive rate (failed paths above the threshold)", fontsize=8)
+    ax.set_ylabel("true positive rate (successful paths)", fontsize=8)
+    ax.set_title(f"R_intr on {check['split']}: {check['successes']} of {check['episodes']} succeed", fontsize=9)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def training_curves(run_dir: Path, out: Path) -> Path:
     logs = {p.name.split(".")[0]: [json.loads(line) for line in p.read_text().splitlines()]
             for p in sorted(run_dir.glob("*.log.jsonl"))}

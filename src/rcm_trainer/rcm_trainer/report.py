@@ -121,6 +121,17 @@ def write_tables(seeds: list[dict], out: Path, commands: list[str]) -> dict:
                  "(same start, scored against the episode's own goal), and with the visual features zeroed; and the "
                  "share of paths whose instructions all give one trajectory. A navigator that reads its instruction "
                  "is well above the other-path column.", "", lang]
+    text += ["", "## Matching critic", "",
+             "Validation (val_seen) perplexity of the pre-trained critic, and how well its R_intr separates the "
+             "supervised RCM navigator's successful from failed greedy trajectories on val_unseen (ROC AUC; 0.5 = "
+             "no better than chance).", "",
+             "| | " + " | ".join(f"seed {s['seed']}" for s in seeds) + " |", "|---|" + "---|" * len(seeds)]
+    for label, stage, key, fmt in (("val_seen perplexity", "critic", "val_seen_perplexity", "{:.1f}"),
+                                   ("ROC AUC of R_intr (val_unseen)", "critic_check", "auc", "{:.3f}"),
+                                   ("mean R_intr, successes", "critic_check", "mean_r_success", "{:.3f}"),
+                                   ("mean R_intr, failures", "critic_check", "mean_r_failure", "{:.3f}")):
+        values = [s.get("stages", {}).get(stage, {}).get(key) for s in seeds]
+        text.append(f"| {label} | " + " | ".join("-" if v is None else fmt.format(v) for v in values) + " |")
     text += ["", "## Model selection of the fine-tuning stages (validation SPL, %)", "",
              "Early stopping keeps the evaluated iteration with the best validation SPL; iteration 0 is the "
              "model the stage started from, so 'it 0' means the stage did not improve on it.", "",

@@ -1,0 +1,67 @@
+"""Does the matching critic tell good paths from bad? R_intr of a navigator's own greedy trajectories,
+separated by outcome: the ROC AUC of R_intr for success (final distance <= 3 m) against failure.
+
+AUC 0.5 is a critic that cannot tell them apart; the learning issue asks for >= 0.75 on val_unseen
+with the supervised navigator's trajectories. The AUC is the Mann-Whitney statistic (ties count
+half), so it needs no plotting library; `roc_points` gives the curve for the plot.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from rcm_core.conventions import EVAL_CHUNK, SUCCESS_DISTANCE
+from rcm_core.critic import MatchingCritic
+from rcm_core.model import Navigator
+
+from .context import Context
+from .critic_stage import critic_scores
+
+
+def roc_auc(scores: np.ndarray, positive: np.ndarray) -> float:
+    """P(score of a positive > score of a negative), ties counted half; NaN without both classes."""
+    scores, positive = np.asarray(scores, float), np.asarray(positive, bool)
+    pos, neg = scores[positive], scores[~positive]
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    order = np.argsort(np.concatenate([pos, neg]), kind="mergesort")
+    ranks = np.empty(len(order))
+    ranks[order] = np.arange(1, len(order) + 1)
+    allv = np.concatenate([pos, neg])
+    for v in np.unique(allv):  # average ranks over ties
+        tie = allv == v
+        ranks[tie] = ranks[tie].mean()
+    return float((ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
+
+
+def roc_points(scores: np.ndarray, positive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(false positive rate, true positive rate) at every threshold, from (0, 0) to (1, 1)."""
+    scores, positive = np.asarray(scores, float), np.asarray(positive, bool)
+    order = np.argsort(-scores, kind="mergesort")
+    tp = np.concatenate([[0], np.cumsum(positive[order])])
+    fp = np.concatenate([[0], np.cumsum(~positive[order])])
+    return fp / max(1, (~positive).sum()), tp / max(1, positive.sum())
+
+
+@torch.no_grad()
+def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic, split: str) -> dict:
+    """R_intr of `navigator`'s greedy trajectories on `split`, by outcome, and its ROC AUC (with the
+    per-episode scores, outcomes and R2R results, in the split's order)."""
+    episodes = ctx.dataset.splits[split]
+    agent = ctx.agent(navigator)
+    was = navigator.training
+    navigator.eval()
+    scores, success, results = [], [], []
+    for i in range(0, len(episodes), EVAL_CHUNK):
+        chunk = episodes[i:i + EVAL_CHUNK]
+        ro = agent.rollout(ctx.env, chunk, "greedy", record_critic=True)
+        scores.append(critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in chunk]).float().cpu())
+        success.append(ro.final_distance <= SUCCESS_DISTANCE)
+        results += ro.results
+    navigator.train(was)
+    r = torch.cat(scores).numpy()
+    ok = np.concatenate(success)
+    return {"split": split, "auc": roc_auc(r, ok), "episodes": len(r), "successes": int(ok.sum()),
+            "mean_r_success": float(r[ok].mean()) if ok.any() else float("nan"),
+            "mean_r_failure": float(r[~ok].mean()) if (~ok).any() else float("nan"),
+            "scores": r.tolist(), "success": ok.tolist(), "results": results}
