@@ -15,8 +15,10 @@ rcm_sim:
     max_steps: 10
     # sequential or shuffled
     episode_order: sequential
-    # episodes to serve in dataset mode (0 = the whole split)
+    # episodes to serve in dataset mode (0 = the whole split, times cycles)
     num_episodes: 0
+    # dataset mode: serve the split this many times over (soak runs)
+    cycles: 1
     # dataset: serve the split; free: start an episode per instruction message
     mode: dataset
     # free mode: scan to start in (empty = the first scan)

@@ -50,7 +50,8 @@ PARAMETERS = {
     "feature_file": ("", "feature file (.tsv/.h5); empty = the single file in <data_dir>/img_features"),
     "max_steps": (10, "actions per episode before a forced stop"),
     "episode_order": ("sequential", "sequential or shuffled"),
-    "num_episodes": (0, "episodes to serve in dataset mode (0 = the whole split)"),
+    "num_episodes": (0, "episodes to serve in dataset mode (0 = the whole split, times cycles)"),
+    "cycles": (1, "dataset mode: serve the split this many times over (soak runs)"),
     "mode": ("dataset", "dataset: serve the split; free: start an episode per instruction message"),
     "scan": ("", "free mode: scan to start in (empty = the first scan)"),
     "start_viewpoint": ("", "free mode: start viewpoint (empty = where the last episode ended)"),
@@ -65,7 +66,7 @@ PARAMETERS = {
     "results_file": ("", "append one JSON line per episode here: its R2R submission entry, metrics, latencies"),
 }
 # inclusive ranges (None = unbounded); a step limit above MAX_STEPS could not travel in a trajectory message
-LIMITS = {"max_steps": (1, MAX_STEPS), "num_episodes": (0, None), "world_seed": (0, None),
+LIMITS = {"max_steps": (1, MAX_STEPS), "num_episodes": (0, None), "cycles": (1, 1000), "world_seed": (0, None),
           "move_timeout_s": (0.001, None), "republish_s": (0.001, None), "critic_timeout_s": (0.0, None),
           "wait_for_navigator_s": (0.0, None), "observers": (0, None)}
 
@@ -92,7 +93,7 @@ class SimNode(Node):
             raise ValueError(f"parameter mode={p['mode']!r} is not 'dataset' or 'free'")
         ds = R2RDataset(data, (p["split"],), feature_file=p["feature_file"] or None)
         self.sim = Simulator(ds, p["split"] if dataset_mode else None, int(p["max_steps"]), p["episode_order"],
-                             int(p["num_episodes"]))
+                             int(p["num_episodes"]), cycles=int(p["cycles"]))
         self.dataset_mode = dataset_mode
         self.pub_episode = self.create_publisher(T.msg_class(T.EPISODE), T.EPISODE, T.qos(T.EPISODE))
         self.pub_obs = self.create_publisher(T.msg_class(T.OBSERVATION), T.OBSERVATION, T.qos(T.OBSERVATION))

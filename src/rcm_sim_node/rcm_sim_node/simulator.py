@@ -83,7 +83,7 @@ class ActiveEpisode:
 
 class Simulator:
     def __init__(self, dataset: R2RDataset, split: str | None, max_steps: int = 10, order: str = "sequential",
-                 num_episodes: int = 0, seed: int = 0) -> None:
+                 num_episodes: int = 0, seed: int = 0, cycles: int = 1) -> None:
         self.dataset = dataset
         self.env = PanoramicEnv(dataset, max_steps)
         self.queue: list[Episode] = []
@@ -93,6 +93,7 @@ class Simulator:
                 eps = [eps[int(i)] for i in np.random.default_rng(seed).permutation(len(eps))]
             elif order != "sequential":
                 raise ValueError(f"episode_order {order!r} is not 'sequential' or 'shuffled'")
+            eps = eps * max(1, cycles)  # references: a soak run's queue costs a pointer per episode
             self.queue = eps[:num_episodes] if num_episodes > 0 else eps
         self.served = 0
         self.serial = 0

@@ -11,7 +11,7 @@ common:
   min_word_count: 5
   glove: ''
   weight_decay: 0.0005
-  eval_every: 25
+  eval_every: 50
   select_split: val_unseen
   curve_splits: val_seen
   progress: true
@@ -24,7 +24,7 @@ model:
   action_dim: 256
   dropout: 0.5
 critic:
-  iterations: 100
+  iterations: 2000
   lr: 0.0001
   patience: 4
 augment:
@@ -32,12 +32,12 @@ augment:
   paths_per_house: 24
   sample: false
 supervised:
-  iterations: 100
+  iterations: 1500
   lr: 0.0001
-  patience: 4
+  patience: 6
   feedback: teacher
 rl:
-  iterations: 60
+  iterations: 200
   lr: 0.0001
   gamma: 0.95
   delta: 2.0
@@ -50,7 +50,7 @@ rl:
   entropy_weight: 0.0
   patience: 4
 sil:
-  iterations: 30
+  iterations: 60
   lr: 0.0001
   samples: 10
   explore_split: train

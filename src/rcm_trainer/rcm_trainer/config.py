@@ -1,7 +1,9 @@
 """Configuration of the offline trainer: one dataclass per stage, defaults in one place.
 
-Defaults follow the paper (docs/models.md) where it gives a value; iteration counts are
-sized so the whole pipeline on the default world runs on 2 CPU cores in about an hour. A YAML file
+Defaults follow the paper (docs/models.md) where it gives a value. Iteration counts are upper
+bounds chosen from learning curves on the default world (README, "Training"): each stage evaluates
+every `eval_every` iterations and stops after `patience` evaluations without a better score on the
+selection split, so the whole pipeline of one seed runs on 2 CPU cores within an hour. A YAML file
 (`config/train.yaml`, same keys) and `--set stage.key=value` on the command line override them.
 """
 
@@ -34,7 +36,7 @@ class CommonConfig:
     min_word_count: int = 5
     glove: str = ""  # optional GloVe text file for the navigator's word embedding
     weight_decay: float = 5e-4  # L2, Adam
-    eval_every: int = 25
+    eval_every: int = 50
     select_split: str = "val_unseen"  # early stopping / model selection split
     curve_splits: str = "val_seen"  # also evaluated at each evaluation, for the learning curves only (comma list)
     progress: bool = True
@@ -55,7 +57,8 @@ class ModelConfig:
 
 @dataclass
 class CriticStageConfig:
-    iterations: int = 100
+    # val_seen perplexity 44 at 100 iterations, 8.4 at 400, 6.4 at 700 and still falling (measured)
+    iterations: int = 2000
     lr: float = 1e-4
     patience: int = 4  # evaluations without a better validation perplexity before stopping
 
@@ -69,9 +72,11 @@ class AugmentConfig:
 
 @dataclass
 class SupervisedConfig:
-    iterations: int = 100
+    # without augmentation val_unseen SPL peaked at iteration 400 (28.0 %) of 3000 and the train loss
+    # kept falling: early stopping decides; augmentation moves the peak later
+    iterations: int = 1500
     lr: float = 1e-4
-    patience: int = 4
+    patience: int = 6
     # teacher: follow the shortest path (teacher forcing, as RCM's warm start); sample: follow actions
     # sampled from the policy and learn the teacher's action at each state reached (student forcing,
     # Speaker-Follower / R2R-EnvDrop)
@@ -80,9 +85,9 @@ class SupervisedConfig:
 
 @dataclass
 class RLConfig:
-    iterations: int = 60
-    # The paper uses 1e-5 over many thousands of iterations; the one-hour budget allows ~60, so the
-    # default is raised to 1e-4 (a documented deviation; set rl.lr=1e-5 for the published value).
+    iterations: int = 200
+    # The paper uses 1e-5 over many thousands of iterations; the one-hour budget allows a few hundred,
+    # so the default is raised to 1e-4 (a documented deviation; set rl.lr=1e-5 for the published value).
     lr: float = 1e-4
     gamma: float = 0.95
     delta: float = 2.0  # weight of the intrinsic reward
@@ -98,7 +103,7 @@ class RLConfig:
 
 @dataclass
 class SILConfig:
-    iterations: int = 30
+    iterations: int = 60
     lr: float = 1e-4  # the paper's 1e-5 raised for the same budget reason as rl.lr
     samples: int = 10  # trajectories sampled per instruction
     explore_split: str = "train"  # "train" = SIL (train); val_unseen / test = SIL (unseen)
