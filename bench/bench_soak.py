@@ -6,7 +6,10 @@ by one line per episode. Prints and writes JSON.
     python bench/bench_soak.py --episodes 2000 --out bench/out/soak.json [--data data/default]
 
 RSS is read from /proc/<pid>/status (VmRSS) every `--every` seconds; "start" is the first sample at
-or after `--warmup` finished episodes, "end" the last sample before the simulator exits.
+or after `--warmup` finished episodes (default: one pass over the split, by when every instruction
+length and candidate count has been seen once and oneDNN's primitive caches hold their shapes), "end"
+the last sample before the simulator exits. `--reanalyse soak.json` recomputes the figures from a
+saved run's samples (e.g. with another warm-up).
 """
 
 from __future__ import annotations
@@ -39,11 +42,23 @@ def count_lines(path: Path) -> int:
         return sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 20), b""))
 
 
+NODES = ("sim", "navigator", "critic")
+
+
+def rss_summary(samples: list[dict], warmup: int) -> dict:
+    """RSS per node at the first sample after `warmup` finished episodes and at the last sample."""
+    warm = next((s for s in samples if s["episodes"] >= warmup), samples[0])
+    last = samples[-1]
+    return {"warmup_episodes": warmup,
+            "rss_mb": {n: {"start": warm[n], "end": last[n], "growth": last[n] - warm[n]} for n in NODES},
+            "rss_start_at_episode": warm["episodes"], "rss_end_at_episode": last["episodes"]}
+
+
 def soak(data: Path, split: str, episodes: int, work: Path, warmup: int, every: float, timeout: float) -> dict:
     n_split = len(R2RDataset(data, (split,), load_features=False).splits[split])
     results = work / "soak.jsonl"
     stack = Stack(free_domain_id(), work / "logs")
-    nodes = ("sim", "navigator", "critic")
+    nodes = NODES
     samples: list[dict] = []
     t0 = time.perf_counter()
     try:
@@ -65,8 +80,7 @@ def soak(data: Path, split: str, episodes: int, work: Path, warmup: int, every: 
     wall = time.perf_counter() - t0
     lines = results.read_text().splitlines()
     records = [json.loads(line) for line in lines]
-    warm = next((s for s in samples if s["episodes"] >= warmup), samples[0])
-    last = samples[-1]
+    warmup = n_split if warmup < 0 else warmup
     latencies = [x for r in records for x in r["decision_latency_s"]]
     first = [r["decision_latency_s"][0] for r in records if r["decision_latency_s"]]
     later = [x for r in records for x in r["decision_latency_s"][1:]]
@@ -81,8 +95,7 @@ def soak(data: Path, split: str, episodes: int, work: Path, warmup: int, every: 
     return {
         "data": str(data), "split": split, "episodes": len(records), "statuses": statuses,
         "wall_seconds": wall, "episodes_per_s": len(records) / wall,
-        "rss_mb": {n: {"start": warm[n], "end": last[n], "growth": last[n] - warm[n]} for n in nodes},
-        "rss_start_at_episode": warm["episodes"], "rss_end_at_episode": last["episodes"],
+        **rss_summary(samples, warmup),
         "results_file_mb": results.stat().st_size / 1e6,
         "results_file_bytes_per_episode": results.stat().st_size / max(1, len(records)),
         "decision_latency_ms": {"p50": statistics.median(latencies) * 1e3, "p99": pct(latencies, 0.99),
@@ -97,14 +110,22 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=Path("data/default"))
     ap.add_argument("--split", default="val_unseen")
     ap.add_argument("--episodes", type=int, default=2000)
-    ap.add_argument("--warmup", type=int, default=100, help="finished episodes before the start RSS sample")
+    ap.add_argument("--warmup", type=int, default=-1,
+                    help="finished episodes before the start RSS sample (default -1: one pass over the split)")
+    ap.add_argument("--reanalyse", type=Path, help="recompute the RSS figures of a saved soak.json")
     ap.add_argument("--every", type=float, default=2.0, help="seconds between RSS samples")
     ap.add_argument("--timeout", type=float, default=3600.0)
     ap.add_argument("--work", type=Path, default=Path("bench/out/soak_run"))
     ap.add_argument("--out", type=Path, default=Path("bench/out/soak.json"))
     args = ap.parse_args()
-    args.work.mkdir(parents=True, exist_ok=True)
-    report = soak(args.data, args.split, args.episodes, args.work, args.warmup, args.every, args.timeout)
+    if args.reanalyse:
+        report = json.loads(args.reanalyse.read_text())
+        warmup = args.warmup if args.warmup >= 0 else \
+            len(R2RDataset(Path(report["data"]), (report["split"],), load_features=False).splits[report["split"]])
+        report.update(rss_summary(report["samples"], warmup))
+    else:
+        args.work.mkdir(parents=True, exist_ok=True)
+        report = soak(args.data, args.split, args.episodes, args.work, args.warmup, args.every, args.timeout)
     for n, r in report["rss_mb"].items():
         print(f"{n}: RSS {r['start']:.1f} MB at episode {report['rss_start_at_episode']} -> {r['end']:.1f} MB at "
               f"episode {report['rss_end_at_episode']} ({r['growth']:+.1f} MB)")
