@@ -5,5 +5,7 @@ rcm_critic:
     checkpoint: ''
     # torch device
     device: cpu
+    # CPU threads for torch: scoring one trajectory is latency-bound, and the stack's nodes share the machine
+    threads: 1
     # decline to score an instruction with a smaller share of known words
     min_known_share: 0.5

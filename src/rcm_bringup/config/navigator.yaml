@@ -9,6 +9,8 @@ rcm_navigator:
     seed: 0
     # torch device
     device: cpu
+    # CPU threads for torch: one decision of one agent is latency-bound, and the stack's nodes share the machine (2 threads contend: first decisions measured 3-20x slower)
+    threads: 1
     # beam mode: R2R data directory of the pre-explored map (connectivity/, splits, features)
     map_data_dir: ''
     # beam mode: the split whose houses the map loads

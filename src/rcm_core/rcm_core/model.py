@@ -209,10 +209,12 @@ def lstm_by_length(lstm: nn.LSTM, x: torch.Tensor, lengths: torch.Tensor, segmen
     if sum((end - start) * n for start, end, n in segs) > 0.75 * b * length:
         segs = [(0, length, b)]  # similar lengths (a length-sorted chunk): one call costs less than the cuts
     pieces, state = [], None
+    bf16 = compute_dtype(x) == torch.bfloat16
     for start, end, n in segs:
         # oneDNN's bf16 LSTM is several times slower at some batch sizes (79: 44 ms, 80: 12 ms for 35
-        # steps, measured): run a multiple of 16 rows, the extra ones zeros
-        rows = -(-n // 16) * 16
+        # steps, measured): run a multiple of 16 rows, the extra ones zeros (in fp32 there is no such
+        # cliff, and a single instruction, the node's case, would run 16 times the work)
+        rows = -(-n // 16) * 16 if bf16 else n
         seg = F.pad(xs[:n, start:end], (0, 0, 0, 0, 0, rows - n))
         if state is not None:
             state = tuple(F.pad(s[:, :n], (0, 0, 0, rows - n)) for s in state)

@@ -16,6 +16,7 @@ import math
 import sys
 import time
 
+import torch
 from rclpy.node import Node
 from rcm_core.checkpoint import CheckpointError
 from rcm_core.conventions import MIN_KNOWN_SHARE
@@ -34,15 +35,18 @@ from .scorer import TrajectoryScorer
 PARAMETERS = {
     "checkpoint": ("", "critic checkpoint; empty = the shipped default trained on the default world"),
     "device": ("cpu", "torch device"),
+    "threads": (1, "CPU threads for torch: scoring one trajectory is latency-bound, and the stack's nodes "
+                   "share the machine"),
     "min_known_share": (MIN_KNOWN_SHARE, "decline to score an instruction with a smaller share of known words"),
 }
-LIMITS = {"min_known_share": (0.0, 1.0)}
+LIMITS = {"threads": (1, 256), "min_known_share": (0.0, 1.0)}
 
 
 class CriticNode(Node):
     def __init__(self) -> None:
         super().__init__("rcm_critic")
         p = self.p = declare_parameters(self, PARAMETERS, LIMITS)
+        torch.set_num_threads(int(p["threads"]))
         self.scorer = TrajectoryScorer(p["checkpoint"] or None, p["device"])
         self.pub_score = self.create_publisher(T.msg_class(T.SCORE), T.SCORE, T.qos(T.SCORE))
         self.pub_status = self.create_publisher(String, T.STATUS, T.qos(T.STATUS))

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 from rclpy.node import Node
 from rcm_core.beam_search import BeamConfig
 from rcm_core.checkpoint import CheckpointError
@@ -41,6 +42,8 @@ PARAMETERS = {
     "decision_mode": ("greedy", "greedy (argmax), sample, or beam (critic-reranked beam search over a map)"),
     "seed": (0, "seed for sampling"),
     "device": ("cpu", "torch device"),
+    "threads": (1, "CPU threads for torch: one decision of one agent is latency-bound, and the stack's "
+                   "nodes share the machine (2 threads contend: first decisions measured 3-20x slower)"),
     "map_data_dir": ("", "beam mode: R2R data directory of the pre-explored map (connectivity/, splits, features)"),
     "map_split": ("val_unseen", "beam mode: the split whose houses the map loads"),
     "map_feature_file": ("", "beam mode: feature file; empty = the one found in map_data_dir"),
@@ -50,14 +53,15 @@ PARAMETERS = {
     "min_known_share": (MIN_KNOWN_SHARE, "refuse an instruction with a smaller share of its words in the vocabulary"),
 }
 # inclusive ranges; the critic scores at most MAX_SCORE_BATCH hypotheses per request
-LIMITS = {"seed": (0, None), "beam_size": (1, MAX_SCORE_BATCH), "speaker_weight": (0.0, 1.0),
-          "critic_timeout_s": (0.0, None), "min_known_share": (0.0, 1.0)}
+LIMITS = {"threads": (1, 256), "seed": (0, None), "beam_size": (1, MAX_SCORE_BATCH),
+          "speaker_weight": (0.0, 1.0), "critic_timeout_s": (0.0, None), "min_known_share": (0.0, 1.0)}
 
 
 class NavigatorNode(Node):
     def __init__(self) -> None:
         super().__init__("rcm_navigator")
         p = self.p = declare_parameters(self, PARAMETERS, LIMITS)
+        torch.set_num_threads(int(p["threads"]))
         planner = None
         if p["decision_mode"] == "beam":
             if not p["map_data_dir"]:
