@@ -73,7 +73,7 @@ def bench_dim(dim: int, episodes: int, work: Path) -> dict:
     ctx.save(critic_path, "critic", ctx.new_critic())
     # in-process model time for the same kind of step
     sim = Simulator(ctx.dataset, "val_unseen", 10)
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)  # as the navigator node runs it (its `threads` parameter)
     decider = Decider(nav_path)
     times = []
     for _ in range(3):
@@ -88,13 +88,20 @@ def bench_dim(dim: int, episodes: int, work: Path) -> dict:
             obs = sim.apply(move)
         sim.finish("stopped")
     t0 = time.time()
-    run = run_stack(data, "val_unseen", episodes, work / f"run{dim}", str(nav_path), str(critic_path), record=False)
+    cycles = -(-episodes // len(ctx.dataset.splits["val_unseen"]))  # the tiny world's split, served again
+    run = run_stack(data, "val_unseen", episodes, work / f"run{dim}", str(nav_path), str(critic_path), record=False,
+                    extra_sim={"cycles": cycles})
     lat = np.array(run["decision_latency_s"])
+    first, rest = _first_and_rest(run["decision_latency_s"], run["episodes"])
     ready = {name: _ready_seconds(run["logs"] / f"{name}.log") for name in ("sim", "navigator", "critic")}
     return {
         "feature_dim": dim, "episodes": len(run["episodes"]), "decisions": int(lat.size),
         "decision_latency_ms_p50": float(np.percentile(lat, 50) * 1e3),
         "decision_latency_ms_p99": float(np.percentile(lat, 99) * 1e3),
+        "first_decision_ms_p50": float(np.percentile(first, 50) * 1e3),
+        "first_decision_ms_p99": float(np.percentile(first, 99) * 1e3),
+        "later_decisions_ms_p50": float(np.percentile(rest, 50) * 1e3),
+        "later_decisions_ms_p99": float(np.percentile(rest, 99) * 1e3),
         "in_process_model_ms_p50": statistics.median(times) * 1e3,
         "episodes_per_s": len(run["episodes"]) / run["wall_seconds"],
         "stack_wall_seconds": run["wall_seconds"],
@@ -105,7 +112,7 @@ def bench_dim(dim: int, episodes: int, work: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("bench/out/stack.json"))
-    ap.add_argument("--episodes", type=int, default=12)
+    ap.add_argument("--episodes", type=int, default=60, help="per feature size (the tiny world's 12, served again)")
     ap.add_argument("--data", type=Path, default=Path("data/default"),
                     help="the default world, for greedy vs beam mode with the shipped checkpoints")
     args = ap.parse_args()
@@ -115,7 +122,9 @@ def main() -> None:
             report[f"D{dim}"] = bench_dim(dim, args.episodes, Path(tmp))
             r = report[f"D{dim}"]
             print(f"D={dim}: decision latency p50 {r['decision_latency_ms_p50']:.1f} ms, p99 "
-                  f"{r['decision_latency_ms_p99']:.1f} ms (in-process model {r['in_process_model_ms_p50']:.1f} ms); "
+                  f"{r['decision_latency_ms_p99']:.1f} ms; first of an episode p50 {r['first_decision_ms_p50']:.1f} / "
+                  f"p99 {r['first_decision_ms_p99']:.1f} ms, later p50 {r['later_decisions_ms_p50']:.1f} / p99 "
+                  f"{r['later_decisions_ms_p99']:.1f} ms (in-process model {r['in_process_model_ms_p50']:.1f} ms); "
                   f"{r['episodes_per_s']:.2f} episodes/s; ready after {r['startup_to_ready_s']}")
         if (args.data / "connectivity" / "scans.txt").exists():
             report["beam_mode"] = bench_beam(args.data, args.episodes, Path(tmp))
