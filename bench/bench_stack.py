@@ -48,6 +48,11 @@ def _first_and_rest(latencies: list[float], episodes: list[dict]) -> tuple[list[
     return first, rest
 
 
+def _ms(values: list[float], q: float) -> float:
+    """The q-th percentile in ms; NaN for none (an untrained navigator may stop at every first step)."""
+    return float(np.percentile(values, q) * 1e3) if values else float("nan")
+
+
 def bench_beam(data: Path, episodes: int, work: Path) -> dict:
     """The shipped checkpoints on the default world, greedy and beam mode over the same episodes."""
     out = {}
@@ -98,10 +103,8 @@ def bench_dim(dim: int, episodes: int, work: Path) -> dict:
         "feature_dim": dim, "episodes": len(run["episodes"]), "decisions": int(lat.size),
         "decision_latency_ms_p50": float(np.percentile(lat, 50) * 1e3),
         "decision_latency_ms_p99": float(np.percentile(lat, 99) * 1e3),
-        "first_decision_ms_p50": float(np.percentile(first, 50) * 1e3),
-        "first_decision_ms_p99": float(np.percentile(first, 99) * 1e3),
-        "later_decisions_ms_p50": float(np.percentile(rest, 50) * 1e3),
-        "later_decisions_ms_p99": float(np.percentile(rest, 99) * 1e3),
+        "first_decision_ms_p50": _ms(first, 50), "first_decision_ms_p99": _ms(first, 99),
+        "later_decisions_ms_p50": _ms(rest, 50), "later_decisions_ms_p99": _ms(rest, 99),
         "in_process_model_ms_p50": statistics.median(times) * 1e3,
         "episodes_per_s": len(run["episodes"]) / run["wall_seconds"],
         "stack_wall_seconds": run["wall_seconds"],
