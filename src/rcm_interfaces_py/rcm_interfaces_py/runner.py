@@ -78,9 +78,10 @@ def run_node(program: str, factory: Callable[[], object], errors: tuple[type[Bas
             rclpy.shutdown()
 
 
-def publish_diagnostics(node, health, describe: Callable[[], str], period_s: float = 1.0) -> None:
+def publish_diagnostics(node, health, describe: Callable[[], str], period_s: float = 1.0) -> Callable[[], None]:
     """Publish `health` (diagnostics.Health) on /diagnostics every `period_s`, with `describe()` as its
-    message, and once right away (a launcher waiting for readiness need not wait a period)."""
+    message, and once right away (a launcher waiting for readiness need not wait a period). Returns
+    the publishing function, for a node to report a change at once."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     from . import topics as T
@@ -92,3 +93,4 @@ def publish_diagnostics(node, health, describe: Callable[[], str], period_s: flo
 
     node.create_timer(period_s, tick)
     tick()
+    return tick

@@ -130,7 +130,7 @@ class SimNode(Node):
         self.create_timer(0.02, self.tick)
         self.health.ready = True
         self.health.values = {"mode": p["mode"], "split": p["split"] if dataset_mode else "-"}
-        publish_diagnostics(self, self.health, self.describe)
+        self.report_health = publish_diagnostics(self, self.health, self.describe)
         self.status(f"ready: {len(self.sim.queue)} episodes of {p['split']} from {data}" if dataset_mode
                     else f"ready (free mode): send an instruction on {self.resolve_topic_name(T.INSTRUCTION)}")
 
@@ -183,6 +183,7 @@ class SimNode(Node):
             self.phase = "finished"
             totals = summary_line(self.finished_episodes, self.sums, self.counts)
             self.status(f"done: served {self.sim.served} episodes ({totals})")
+            self.report_health()  # the final figures, before an exit_when_done shutdown
             self.done = True
             return
         _, obs = nxt
