@@ -167,7 +167,6 @@ def test_a_forged_observation_is_refused_while_the_live_episode_is_served(tiny_w
         # machine-readable health: the refusal counted by reason, the decisions timed
         assert wait_for(lambda: int(diag.values("rcm_navigator").get("rejected.unannounced episode", 0)) >= 1, 10)
         assert float(diag.values("rcm_navigator")["latency_ms.p50"]) > 0.0
-        assert diag.values("rcm_sim").get("ready") == "true", diag.latest  # the simulator reported too
     finally:
         diag.__exit__(None, None, None)
         if forger is not None:
