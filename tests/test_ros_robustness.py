@@ -43,7 +43,7 @@ while time.monotonic() < end:
 # Copies each real observation with another episode id (the live instruction key kept) and publishes it.
 FORGER = """
 import sys, time, rclpy
-from std_msgs.msg import Float32MultiArray
+from std_msgs.msg import Float32MultiArray, Int32MultiArray
 rclpy.init()
 n = rclpy.create_node('forger')
 pub = n.create_publisher(Float32MultiArray, 'observation', 10)
@@ -57,6 +57,7 @@ def on_obs(msg):
     pub.publish(msg)
     forged[0] += 1
 n.create_subscription(Float32MultiArray, 'observation', on_obs, 10)
+n.create_subscription(Int32MultiArray, 'cmd_move', lambda m: None, 10)  # an observer: the sim waits for it
 end = time.monotonic() + float(sys.argv[1])
 while time.monotonic() < end:
     rclpy.spin_once(n, timeout_sec=0.05)
@@ -125,22 +126,26 @@ def test_ordinary_publishers_drive_free_episodes_and_a_late_navigator_gets_the_l
 def test_a_stray_instruction_cannot_change_a_dataset_episode(tiny_world: Path, tiny_models: dict, tmp_path: Path,
                                                             domain_id: int) -> None:
     results = tmp_path / "r.jsonl"
-    n = 12  # long enough a run for the stray message to arrive during it
+    n = 12
     stack = Stack(domain_id, tmp_path / "logs")
     try:
         stack.start("navigator", {"checkpoint": str(tiny_models["navigator"])})
-        sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "num_episodes": n,
-                                  "critic_timeout_s": 0.1, "move_timeout_s": 5.0, "exit_when_done": True,
-                                  "results_file": str(results)})
+        # the split served 6 times over: a run long enough for the stray message to arrive during it
+        sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "num_episodes": 6 * n,
+                                  "cycles": 6, "critic_timeout_s": 0.1, "move_timeout_s": 5.0,
+                                  "exit_when_done": True, "results_file": str(results)})
         assert wait_for(lambda: "episode 1 " in sim.output(), 60), _logs(stack)
         stray = subprocess.run([sys.executable, "-c", PLAIN_PUBLISHER, "walk to the door and stop"],
                                env=ros_env(domain_id), timeout=60)
         assert stray.returncode == 0
-        assert stack.wait("sim", 120) == 0, _logs(stack)
+        assert wait_for(lambda: "rejected instruction 'walk to the door and stop': this simulator serves"
+                        in sim.output(), 20), _logs(stack)
+        assert stack.wait("sim", 180) == 0, _logs(stack)
     finally:
         stack.stop_all()
-    assert "rejected instruction 'walk to the door and stop': this simulator serves" in sim.output()
+    assert sim.output().index("rejected instruction") < sim.output().index("done: served")  # during the run
     eps = _episodes(results)
+    assert len(eps) == 6 * n
     assert [e["status"] for e in eps if e["status"] not in ("stopped", "step_limit")] == [], eps
     # every episode walked exactly as the offline evaluator walks it with its own instruction
     _, offline = offline_greedy(tiny_world, tiny_models["navigator"], "val_unseen", n)
@@ -161,7 +166,7 @@ def test_a_forged_observation_is_refused_while_the_live_episode_is_served(tiny_w
                                   stdout=subprocess.PIPE, text=True)
         sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "num_episodes": n,
                                   "critic_timeout_s": 0.1, "move_timeout_s": 5.0, "exit_when_done": True,
-                                  "results_file": str(results)})
+                                  "observers": 1, "results_file": str(results)})  # waits for the forger
         assert stack.wait("sim", 120) == 0, _logs(stack)
         assert wait_for(lambda: "ignored observation of episode 999" in nav.output(), 10), _logs(stack)
         # machine-readable health: the refusal counted by reason, the decisions timed
