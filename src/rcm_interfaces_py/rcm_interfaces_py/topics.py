@@ -70,15 +70,13 @@ TOPICS: dict[str, TopicSpec] = {
 MESSAGE_PACKAGES = ("std_msgs", "geometry_msgs", "nav_msgs", "visualization_msgs", "diagnostic_msgs")
 
 
-def qos(name: str, latched: bool | None = None):
-    """The rclpy QoS profile of a topic (imports rclpy lazily: the rest of this package is ROS-free);
-    `latched` overrides the durability (the simulator's second `instruction` subscription)."""
+def qos(name: str):
+    """The rclpy QoS profile of a topic (imports rclpy lazily: the rest of this package is ROS-free)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     spec = TOPICS[name]
-    latched = spec.latched if latched is None else latched
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=spec.depth, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if spec.latched else DurabilityPolicy.VOLATILE)
 
 
 def msg_class(name: str):
