@@ -191,3 +191,24 @@ def test_parameter_files_match_the_declared_defaults() -> None:
         values = yaml.safe_load(path.read_text())[node]["ros__parameters"]
         assert values == {k: v for k, (v, _) in params.items()}, path
         assert all(text for _, text in params.values())  # every parameter has a description
+
+
+def test_results_log_appends_one_line_per_episode_and_reads_back(tmp_path) -> None:
+    from rcm_interfaces_py.results_log import ResultsLog, read_results_log
+
+    path = tmp_path / "r.jsonl"
+    log = ResultsLog(path)
+    for k in range(3):
+        log.append({"instr_id": f"{k}_0", "trajectory": [["a", 0.0, 0.0]], "episode": k + 1, "status": "stopped",
+                    "success": float(k == 1), "decision_latency_s": [0.01 * k, 0.02], "published": {"episode": k + 1}})
+        assert len(path.read_text().splitlines()) == k + 1  # appended, never rewritten
+    run = read_results_log(path)
+    assert [r["instr_id"] for r in run["results"]] == ["0_0", "1_0", "2_0"]
+    assert run["decision_latency_s"] == [0.0, 0.02, 0.01, 0.02, 0.02, 0.02]
+    assert run["published"] == {"episode": 3} and run["episodes"][1]["success"] == 1.0
+    assert "trajectory" not in run["episodes"][0] and "decision_latency_s" not in run["episodes"][0]
+    path.write_text(path.read_text() + "{not json\n")
+    with pytest.raises(ValueError, match=r"r.jsonl: line 4 is not JSON"):
+        read_results_log(path)
+    ResultsLog(path)  # a new run starts the file afresh
+    assert read_results_log(path)["results"] == []
