@@ -82,7 +82,7 @@ def bench_dim(dim: int, episodes: int, work: Path) -> dict:
     decider = Decider(nav_path)
     times = []
     for _ in range(3):
-        _, obs = sim.start_next() or (None, None)
+        obs = sim.start_next()
         if obs is None:
             break
         decider.announce(sim.announcement())

@@ -37,7 +37,7 @@ def test_score_batch_equals_intrinsic_reward_per_trajectory(tiny_models: dict) -
 
 def _walk(sim: Simulator, decider: Decider, scorer: TrajectoryScorer | None) -> tuple[list[str], list[str]]:
     """Walk one beam-mode episode; returns the viewpoints and the notices the decisions carried."""
-    _, obs = sim.start_next()
+    obs = sim.start_next()
     assert decider.announce(sim.announcement()).move is None
     first = decider.decide(obs)
     assert first.move is None and first.waiting == WAIT_CRITIC and first.scoring is not None  # waits for the critic
@@ -78,7 +78,7 @@ def test_beam_mode_follows_its_plan_and_falls_back_to_greedy_when_the_map_is_wro
                                                                                      tiny_models: dict) -> None:
     sim = Simulator(R2RDataset(tiny_world, ("val_unseen",)), "val_unseen")
     decider = Decider(tiny_models["navigator"], "beam", planner=BeamPlanner(tiny_world, "val_unseen"))
-    _, obs = sim.start_next()
+    obs = sim.start_next()
     decider.announce(sim.announcement())
     request = decider.decide(obs).scoring
     with pytest.raises(ValueError, match="critic scores for"):
@@ -108,7 +108,7 @@ def test_beam_mode_follows_its_plan_and_falls_back_to_greedy_when_the_map_is_wro
 def test_a_new_episode_supersedes_a_pending_search(tiny_world: Path, tiny_models: dict) -> None:
     sim = Simulator(R2RDataset(tiny_world, ("val_unseen",)), "val_unseen")
     decider = Decider(tiny_models["navigator"], "beam", planner=BeamPlanner(tiny_world, "val_unseen"))
-    _, obs = sim.start_next()
+    obs = sim.start_next()
     decider.announce(sim.announcement())
     request = decider.decide(obs).scoring
     other = EpisodeStart(obs.episode + 1, "free9", obs.scan, obs.viewpoint, "walk to the kitchen and stop", 10, True)
@@ -139,7 +139,7 @@ def test_greedy_decider_waits_for_its_announcement_and_walks_the_rollouts_path(t
     decider = Decider(tiny_models["navigator"])
     agent = NavigatorAgent(decider.model, decider.vocab)
     for ep in dataset.splits["val_unseen"][:4]:
-        _, obs = sim.start_next()
+        obs = sim.start_next()
         early = decider.decide(obs)  # the observation overtakes its episode's announcement
         assert early.move is None and early.waiting == WAIT_EPISODE
         decision = decider.announce(sim.announcement())  # answers the held observation

@@ -177,7 +177,7 @@ def test_simulator_names_stale_and_future_moves(tiny_world: Path) -> None:
     from rcm_sim_node.simulator import MoveRejected, Simulator
 
     sim = Simulator(R2RDataset(tiny_world, ("val_unseen",)), "val_unseen")
-    _, obs = sim.start_next()
+    obs = sim.start_next()
     first = next(i for i, c in enumerate(obs.candidates, 1) if c)  # any neighbour
     obs = sim.apply(MoveCommand(obs.episode, 0, first))
     with pytest.raises(MoveRejected, match="stale move for step 0 of episode 1, which is at step 1"):

@@ -178,15 +178,14 @@ class SimNode(Node):
         self.pub_path.publish(path_message(stamp, walked))
 
     def start_next(self) -> None:
-        nxt = self.sim.start_next()
-        if nxt is None:
+        obs = self.sim.start_next()
+        if obs is None:
             self.phase = "finished"
             totals = summary_line(self.finished_episodes, self.sums, self.counts)
             self.status(f"done: served {self.sim.served} episodes ({totals})")
             self.report_health()  # the final figures, before an exit_when_done shutdown
             self.done = True
             return
-        _, obs = nxt
         self.announce()
         self.publish_obs(obs)
 

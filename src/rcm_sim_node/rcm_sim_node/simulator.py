@@ -99,20 +99,21 @@ class Simulator:
         self.serial = 0
         self.active: ActiveEpisode | None = None
         self.last_position: tuple[str, str, float] | None = None  # (scan, viewpoint, heading)
-        self._rooms: dict[str, list[tuple[str, list[int]]]] = {}
+        self._houses: dict[str, tuple[list, list]] = {}  # scan -> (edges, rooms): fixed per house
 
     # ------------------------------------------------------------ episodes
     @property
     def remaining(self) -> int:
         return len(self.queue) - self.served
 
-    def start_next(self) -> tuple[str, Observation] | None:
-        """Begin the next dataset episode: (instruction, first observation), or None when done."""
+    def start_next(self) -> Observation | None:
+        """Begin the next dataset episode: its first observation (its instruction is in `announcement`),
+        or None when done."""
         if self.remaining <= 0:
             return None
         ep = self.queue[self.served]
         self.served += 1
-        return ep.instruction, self._begin(ep, free=False)
+        return self._begin(ep, free=False)
 
     def start_free(self, instruction: str, scan: str | None = None, viewpoint: str | None = None,
                    heading: float | None = None) -> Observation:
@@ -201,12 +202,13 @@ class Simulator:
         return [(g.positions[g.index[vp]], heading) for vp, heading, _ in self.env.states[0].trajectory]
 
     def scene(self) -> SceneView:
-        """The active episode's house for the visualisation topics (room labels cached per scan)."""
+        """The active episode's house for the visualisation topics (edges and room labels cached per scan)."""
         ep = self.active.episode
         g = self.dataset.graph(ep.scan)
-        if ep.scan not in self._rooms:
-            self._rooms[ep.scan] = room_labels(self.dataset.connectivity_dir.parent / "scenes", ep.scan, g.index)
-        edges = [(i, j) for i, nbrs in enumerate(g.neighbors) for j in nbrs if i < j]
+        if ep.scan not in self._houses:
+            self._houses[ep.scan] = ([(i, j) for i, nbrs in enumerate(g.neighbors) for j in nbrs if i < j],
+                                     room_labels(self.dataset.connectivity_dir.parent / "scenes", ep.scan, g.index))
+        edges, rooms = self._houses[ep.scan]
         reference = []
         if not self.active.free and ep.goal is not None:
             idx = [g.index[v] for v in ep.path]
@@ -215,7 +217,7 @@ class Simulator:
                 heading = direction(g.positions[a], g.positions[b])[0] if a != b else ep.heading
                 reference.append((g.positions[i], heading))
         goal = g.index[ep.goal] if not self.active.free and ep.goal is not None else None
-        return SceneView(ep.scan, g.positions, edges, self._rooms[ep.scan], goal, reference)
+        return SceneView(ep.scan, g.positions, edges, rooms, goal, reference)
 
     def finish(self, status: str, reason: str = "", critic_score: float = math.nan) -> EpisodeResult:
         """End the active episode with `status` ("stopped", "step_limit", "timeout", "refused", "superseded")
