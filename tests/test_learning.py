@@ -254,6 +254,29 @@ def test_stages_train_on_the_tiny_world(tiny_world: Path, tmp_path: Path) -> Non
     assert explored["explored"] == len(ctx.dataset.splits["val_unseen"]) and result.iterations == 3
 
 
+def test_near_misses_fail_from_the_same_start_and_train_the_critic(tiny_world: Path, tmp_path: Path) -> None:
+    from rcm_core.conventions import SUCCESS_DISTANCE
+    from rcm_trainer.context import Context
+    from rcm_trainer.critic_stage import near_miss, pretrain_critic
+
+    cfg = small_config(tiny_world, tmp_path, "critic.iterations=4", "critic.contrast_weight=1",
+                       "critic.negatives=2", "common.eval_every=2")
+    ctx = Context.create(cfg)
+    rng = np.random.default_rng(0)
+    for e in ctx.dataset.splits["train"][:30]:
+        wrong = near_miss(ctx, e, rng)
+        g = ctx.dataset.graph(e.scan)
+        assert wrong.start == e.start and wrong.instruction == e.instruction and wrong.instr_id == e.instr_id
+        assert g.distance(wrong.goal, e.goal) > SUCCESS_DISTANCE  # a navigator ending there fails
+    critic, info = pretrain_critic(ctx)
+    records = [json.loads(line) for line in (ctx.out / "critic.log.jsonl").read_text().splitlines()]
+    trained = [r for r in records if "contrast" in r]
+    assert len(trained) == 4 and all(math.isfinite(r["contrast"]) and r["contrast"] > 0 for r in trained)
+    # two negatives: a critic that cannot tell them apart scores log 3; the loss is that order
+    assert 0.3 < trained[0]["contrast"] < 3.0
+    assert all(0.0 <= r["val_near_miss_win"] <= 1.0 for r in records if "val_near_miss_win" in r)
+
+
 def test_resume_continues_from_the_saved_state(tiny_world: Path, tmp_path: Path) -> None:
     from rcm_trainer.context import Context
     from rcm_trainer.supervised import train_supervised

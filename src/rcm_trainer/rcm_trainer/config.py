@@ -61,6 +61,9 @@ class CriticStageConfig:
     iterations: int = 2000
     lr: float = 1e-4
     patience: int = 4  # evaluations without a better validation perplexity before stopping
+    # > 0: also train the reference path to out-score near-miss paths (critic_stage; a deviation)
+    contrast_weight: float = 0.0
+    negatives: int = 1  # near-miss paths per instruction when contrast_weight > 0
 
 
 @dataclass

@@ -1,15 +1,22 @@
 """Stage 1: pre-train the matching critic (speaker) on ground-truth (instruction, path) pairs with
 teacher forcing; early stopping on validation perplexity; the result is frozen for the later stages.
 Also owns the ground-truth trajectory features the critic reads and the critic's batched scoring.
+
+`critic.contrast_weight` > 0 adds a measured deviation (README, "The matching critic"): besides the
+speaker's likelihood, each instruction's reference path must out-score `critic.negatives` near-miss
+paths from the same start (ending more than the success radius from the goal, near the path: where a
+navigator's failures end) under -log softmax over the paths' log p(X | tau). R_intr stays the paper's
+p(X | tau) ** (1 / |X|); only what the speaker is trained to prefer changes.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import torch
-from rcm_core.conventions import EVAL_CHUNK, STOP
+from rcm_core.conventions import EVAL_CHUNK, STOP, SUCCESS_DISTANCE
 from rcm_core.critic import MatchingCritic
 from rcm_core.dataset import Episode
 from rcm_core.env import PanoramicEnv
@@ -53,32 +60,78 @@ def critic_scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tens
     return out
 
 
+def near_miss(ctx: Context, episode: Episode, rng: np.random.Generator) -> Episode:
+    """The episode's instruction on a path from its start that fails: half of the time one of the
+    reference path's own viewpoints more than the success radius before the goal (stopping early),
+    else a viewpoint 3-8 m from the goal (a wrong turn or an overshoot near it); any failing viewpoint
+    when neither exists. The teacher walks the shortest path there."""
+    g = ctx.dataset.graph(episode.scan)
+    goal = g.index[episode.goal]
+    dist = g.distances[goal]
+    early = [g.index[v] for v in episode.path[:-1] if dist[g.index[v]] > SUCCESS_DISTANCE]
+    near = np.flatnonzero((dist > SUCCESS_DISTANCE) & (dist <= SUCCESS_DISTANCE + 5.0))
+    pool = early if early and (rng.random() < 0.5 or len(near) == 0) else near.tolist()
+    if not pool:
+        pool = np.flatnonzero((dist > SUCCESS_DISTANCE) & np.isfinite(dist)).tolist() or [g.index[episode.start]]
+    end = g.ids[int(pool[int(rng.integers(len(pool)))])]
+    return dataclasses.replace(episode, path=(episode.start, end))
+
+
+def contrast_loss(ctx: Context, critic: MatchingCritic, batch: list[Episode], tokens: torch.Tensor,
+                  lengths: torch.Tensor, positive_logp: torch.Tensor, rng: np.random.Generator,
+                  negatives: int) -> torch.Tensor:
+    """-log softmax of the reference path's log p(X | tau) against `negatives` near misses per instruction."""
+    scores = [positive_logp]
+    for _ in range(negatives):
+        wrong = [near_miss(ctx, e, rng) for e in batch]
+        scores.append(critic.instruction_log_prob(*teacher_trajectories(ctx.env, wrong, ctx.device), tokens,
+                                                  lengths).float())
+    return -torch.log_softmax(torch.stack(scores, 1), 1)[:, 0].mean()
+
+
 @torch.no_grad()
 def critic_perplexity(ctx: Context, critic: MatchingCritic, episodes: list[Episode]) -> dict:
+    """Validation perplexity, and `near_miss_win`: the share of instructions whose reference path
+    out-scores a near miss (fixed draws) under log p(X | tau)."""
     critic.eval()
-    nll, count = 0.0, 0
+    nll, count, wins = 0.0, 0, 0
+    rng = np.random.default_rng(12345)
     for i in range(0, len(episodes), EVAL_CHUNK):
         chunk = episodes[i:i + EVAL_CHUNK]
         tokens, lengths = token_batch(ctx, [e.instruction for e in chunk])
         with ctx.autocast():
             logp = critic.token_log_probs(*teacher_trajectories(ctx.env, chunk, ctx.device), tokens, lengths)
+            wrong = [near_miss(ctx, e, rng) for e in chunk]
+            neg = critic.instruction_log_prob(*teacher_trajectories(ctx.env, wrong, ctx.device), tokens, lengths)
         nll -= float(logp.sum())
         count += int(lengths.sum())
+        wins += int((logp.float().sum(1) > neg.float()).sum())
     critic.train()
-    return {"perplexity": math.exp(nll / max(count, 1))}
+    return {"perplexity": math.exp(nll / max(count, 1)), "near_miss_win": wins / max(len(episodes), 1)}
 
 
-def pretrain_critic(ctx: Context, stage: str = "critic") -> tuple[MatchingCritic, dict]:
+def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | None = None
+                    ) -> tuple[MatchingCritic, dict]:
+    """Train the critic (from `init` when given: fine-tuning a pre-trained speaker)."""
     cfg = ctx.cfg.critic
-    critic = ctx.new_critic()
+    critic = init if init is not None else ctx.new_critic()
+    for p in critic.parameters():
+        p.requires_grad_(True)
     train = ctx.dataset.splits["train"]
     it = batches(train, ctx.cfg.common.batch_size, ctx.rng(stage))
+    neg_rng = ctx.rng(stage + "/negatives")
 
     def step(_: int) -> tuple[torch.Tensor, dict]:
         batch = next(it)
         tokens, lengths = token_batch(ctx, [e.instruction for e in batch])
         with ctx.autocast():
-            return critic.loss(*teacher_trajectories(ctx.env, batch, ctx.device), tokens, lengths), {}
+            logp = critic.token_log_probs(*teacher_trajectories(ctx.env, batch, ctx.device), tokens, lengths)
+            nll = -logp.sum() / lengths.sum()
+            if cfg.contrast_weight <= 0:
+                return nll, {}
+            contrast = contrast_loss(ctx, critic, batch, tokens, lengths, logp.float().sum(1), neg_rng,
+                                     cfg.negatives)
+        return nll + cfg.contrast_weight * contrast, {"nll": float(nll.detach()), "contrast": float(contrast.detach())}
 
     val = ctx.dataset.splits["val_seen"]
     result = fit(ctx, stage, critic, cfg.lr, cfg.iterations, cfg.patience, step,
