@@ -27,13 +27,15 @@ critic:
   iterations: 2000
   lr: 0.0001
   patience: 4
+  contrast_weight: 0.0
+  negatives: 1
 augment:
   enabled: true
   paths_per_house: 24
   sample: false
 supervised:
   iterations: 1500
-  lr: 0.0001
+  lr: 0.0005
   patience: 6
   feedback: teacher
 rl:

@@ -78,7 +78,9 @@ class SupervisedConfig:
     # without augmentation val_unseen SPL peaked at iteration 400 (28.0 %) of 3000 and the train loss
     # kept falling: early stopping decides; augmentation moves the peak later
     iterations: int = 1500
-    lr: float = 1e-4
+    # the paper's 1e-4 reached val_unseen SR 20.7 % at iteration 100 and its plateau (~31 %) after
+    # 400-700; 5e-4 reached 30.9 % at 100 and 33-35 % from 500 (world v3, measured): a deviation
+    lr: float = 5e-4
     patience: int = 6
     # teacher: follow the shortest path (teacher forcing, as RCM's warm start); sample: follow actions
     # sampled from the policy and learn the teacher's action at each state reached (student forcing,

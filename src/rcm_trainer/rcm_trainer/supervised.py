@@ -1,4 +1,4 @@
-"""Stage 3: supervised warm start, L_sl = -E[log pi(a*_t | s_t)] (lr 1e-4).
+"""Stage 3: supervised warm start, L_sl = -E[log pi(a*_t | s_t)] (lr 5e-4: the paper has 1e-4; config.py says why).
 
 a*_t is the teacher action (the next step of the shortest path from where the agent is; STOP at the
 goal). With `feedback = teacher` the agent follows a*_t (teacher forcing); with `sample` it follows

@@ -68,7 +68,8 @@ class WorldPreset:
 
 
 PRESETS = {
-    "default": WorldPreset("default", train_houses=24, unseen_houses=6, train_paths_per_house=24,
+    # world v3: 72 training paths per house (v2: 24); the houses, features and unseen splits are v2's
+    "default": WorldPreset("default", train_houses=24, unseen_houses=6, train_paths_per_house=72,
                            val_seen_paths_per_house=4, unseen_paths_per_house=18),
     "tiny": WorldPreset("tiny", train_houses=3, unseen_houses=1, train_paths_per_house=6,
                         val_seen_paths_per_house=2, unseen_paths_per_house=4,
