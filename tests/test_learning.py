@@ -462,3 +462,4 @@ def test_roc_auc_is_the_share_of_correctly_ordered_pairs(tiny_world: Path, tiny_
     assert all(0.0 <= r <= 1.0 for r in check["scores"])
     assert check["successes"] == sum(check["success"])
     assert np.isnan(check["auc"]) or 0.0 <= check["auc"] <= 1.0
+    assert np.isnan(check["auc_contrast"]) or 0.0 <= check["auc_contrast"] <= 1.0

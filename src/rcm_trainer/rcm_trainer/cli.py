@@ -165,7 +165,8 @@ def _run(args: argparse.Namespace, cfg) -> int:
         check = critic_separation(ctx, ctx.load_navigator(args.checkpoint), ctx.load_critic(args.critic), args.split)
         print(f"{args.split}: ROC AUC of R_intr {check['auc']:.3f} ({check['successes']} successes of "
               f"{check['episodes']}; mean R_intr {check['mean_r_success']:.3f} success, "
-              f"{check['mean_r_failure']:.3f} failure)")
+              f"{check['mean_r_failure']:.3f} failure); against the house's other trajectories "
+              f"{check['auc_contrast']:.3f}")
         if args.plot:
             from .plots import critic_roc
             critic_roc(check, args.plot)

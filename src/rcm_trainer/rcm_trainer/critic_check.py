@@ -4,6 +4,12 @@ separated by outcome: the ROC AUC of R_intr for success (final distance <= 3 m) 
 AUC 0.5 is a critic that cannot tell them apart; the learning issue asks for >= 0.75 on val_unseen
 with the supervised navigator's trajectories. The AUC is the Mann-Whitney statistic (ties count
 half), so it needs no plotting library; `roc_points` gives the curve for the plot.
+
+R_intr compares one path with one instruction, and some instructions are easier to predict than
+others whatever the path. `auc_contrast` removes that: the score is the per-word log-likelihood of
+the instruction under the trajectory walked minus its mean under up to `ALTERNATIVES` other
+trajectories of the same house (the navigator's, for the instructions of other paths). It is a diagnostic, not
+the reward RL uses.
 """
 
 from __future__ import annotations
@@ -15,7 +21,9 @@ from rcm_core.critic import MatchingCritic
 from rcm_core.model import Navigator
 
 from .context import Context
-from .critic_stage import critic_scores
+from .critic_stage import critic_scores, token_batch
+
+ALTERNATIVES = 4  # other trajectories of the same house each instruction is also scored under
 
 
 def roc_auc(scores: np.ndarray, positive: np.ndarray) -> float:
@@ -51,17 +59,36 @@ def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic
     agent = ctx.agent(navigator)
     was = navigator.training
     navigator.eval()
-    scores, success, results = [], [], []
+    scores, contrast, success, results = [], [], [], []
     for i in range(0, len(episodes), EVAL_CHUNK):
         chunk = episodes[i:i + EVAL_CHUNK]
         ro = agent.rollout(ctx.env, chunk, "greedy", record_critic=True)
-        scores.append(critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in chunk]).float().cpu())
+        inputs = ro.critic_inputs()
+        scores.append(critic_scores(ctx, critic, inputs, [e.instruction for e in chunk]).float().cpu())
+        contrast.append(_contrast_scores(ctx, critic, inputs, chunk))
         success.append(ro.final_distance <= SUCCESS_DISTANCE)
         results += ro.results
     navigator.train(was)
     r = torch.cat(scores).numpy()
     ok = np.concatenate(success)
-    return {"split": split, "auc": roc_auc(r, ok), "episodes": len(r), "successes": int(ok.sum()),
+    return {"split": split, "auc": roc_auc(r, ok), "auc_contrast": roc_auc(np.concatenate(contrast), ok),
+            "episodes": len(r), "successes": int(ok.sum()),
             "mean_r_success": float(r[ok].mean()) if ok.any() else float("nan"),
             "mean_r_failure": float(r[~ok].mean()) if (~ok).any() else float("nan"),
             "scores": r.tolist(), "success": ok.tolist(), "results": results}
+
+
+def _contrast_scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tensor, ...], chunk: list) -> np.ndarray:
+    """Per episode: mean log p(w | tau) minus its mean over up to ALTERNATIVES other trajectories of the
+    chunk in the same house, of other paths (0 where there is none)."""
+    panoramas, actions, steps = inputs
+    tokens, lengths = token_batch(ctx, [e.instruction for e in chunk])
+    critic.eval()
+    with ctx.autocast():
+        own = critic.instruction_log_prob(panoramas, actions, steps, tokens, lengths).float()
+        others = [[j for j, f in enumerate(chunk) if f.scan == e.scan and f.path_id != e.path_id] for e in chunk]
+        alt = torch.zeros_like(own)
+        for k in range(ALTERNATIVES):
+            pick = torch.tensor([o[(i + k * 7) % len(o)] if o else i for i, o in enumerate(others)])
+            alt += critic.instruction_log_prob(panoramas[pick], actions[pick], steps[pick], tokens, lengths).float()
+    return ((own - alt / ALTERNATIVES) / lengths.to(own.device).clamp(min=1)).cpu().numpy()
