@@ -397,6 +397,20 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     assert (tmp_path / "results" / "tables.md").read_text() == first
 
 
+def test_the_quick_schedule_shortens_every_stage_and_yields_to_set(capsys: pytest.CaptureFixture) -> None:
+    from rcm_trainer.cli import main
+
+    from rcm_trainer.config import SCHEDULES, TrainConfig
+
+    default, quick = TrainConfig(), load_config(None, ["rl.iterations=7"], "quick")
+    for stage in ("critic", "supervised", "sil"):
+        assert getattr(quick, stage).iterations < getattr(default, stage).iterations / 5
+    assert quick.rl.iterations == 7  # --set comes last
+    assert set(SCHEDULES["quick"]) <= set(default.to_dict())
+    assert main(["critic", "--schedule", "nope", "--save", "x.pt"]) == 1
+    assert "--schedule 'nope'" in capsys.readouterr().err
+
+
 def test_shipped_train_yaml_lists_the_defaults() -> None:
     import yaml
 

@@ -9,8 +9,9 @@
     rcm_train language --checkpoint runs/x/rl.pt [--splits val_seen val_unseen]   # does it read the words?
     rcm_train critic-check --checkpoint runs/x/sl.pt --critic C [--plot roc.png]  # does the critic tell?
 
-Options shared by all: --config YAML, --set stage.key=value (repeatable), --data, --out, --seed,
---device. Under `torchrun --nproc_per_node N` the stages train data-parallel (gloo on CPU, nccl on GPU).
+Options shared by all: --schedule quick (a 10-minute smoke run), --config YAML, --set stage.key=value
+(repeatable), --data, --out, --seed, --device. Under `torchrun --nproc_per_node N` the stages train
+data-parallel (gloo on CPU, nccl on GPU).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ def _parser() -> argparse.ArgumentParser:
     def add(name: str, help_: str) -> argparse.ArgumentParser:  # the options every training command shares
         p = sub.add_parser(name, help=help_)
         p.add_argument("--config", type=Path)
+        p.add_argument("--schedule", default="default", help="default, or quick (a 10-minute smoke run)")
         p.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=VALUE")
         p.add_argument("--data")
         p.add_argument("--out")
@@ -90,7 +92,7 @@ def _config(args: argparse.Namespace):
     for key in ("data", "out", "seed", "device"):
         if getattr(args, key) is not None:
             sets.append(f"common.{key}={getattr(args, key)}")
-    return load_config(args.config, sets)
+    return load_config(args.config, sets, args.schedule)
 
 
 def _init_distributed() -> None:

@@ -172,11 +172,28 @@ def apply_overrides(cfg: TrainConfig, data: dict | None = None, sets: list[str] 
     return cfg
 
 
-def load_config(path: Path | None = None, sets: list[str] | None = None) -> TrainConfig:
+# Named schedules: overrides of the defaults above, applied before --config and --set.
+# quick: a smoke run of every stage and table of the pipeline (one seed of the default world within
+# 10 minutes on 2 cores, measured in the README); its figures are not results.
+SCHEDULES: dict[str, dict[str, dict[str, Any]]] = {
+    "default": {},
+    "quick": {"common": {"eval_every": 25},
+              "critic": {"iterations": 150, "patience": 2},
+              "augment": {"paths_per_house": 6},
+              "supervised": {"iterations": 150, "patience": 3},
+              "rl": {"iterations": 25, "patience": 2},
+              "sil": {"iterations": 10, "explore_limit": 96, "patience": 2}},
+}
+
+
+def load_config(path: Path | None = None, sets: list[str] | None = None, schedule: str = "default") -> TrainConfig:
+    if schedule not in SCHEDULES:
+        raise ValueError(f"--schedule {schedule!r}: expected one of {', '.join(SCHEDULES)}")
+    cfg = apply_overrides(TrainConfig(), SCHEDULES[schedule], source=f"schedule {schedule}")
     data = None
     if path is not None:
         try:
             data = yaml.safe_load(Path(path).read_text()) or {}
         except (OSError, yaml.YAMLError) as e:
             raise ValueError(f"{path}: cannot read the config ({e})") from None
-    return apply_overrides(TrainConfig(), data, sets, source=str(path) if path else "--set")
+    return apply_overrides(cfg, data, sets, source=str(path) if path else "--set")
