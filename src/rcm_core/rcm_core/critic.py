@@ -104,8 +104,7 @@ class MatchingCritic(nn.Module):
 
     def loss(self, panoramas, actions, steps, tokens, lengths) -> torch.Tensor:
         """Teacher-forced negative log-likelihood per token (the pre-training objective)."""
-        logp = self.token_log_probs(panoramas, actions, steps, tokens, lengths)
-        return -logp.sum() / lengths.sum()
+        return token_nll(self.token_log_probs(panoramas, actions, steps, tokens, lengths), lengths)
 
     def instruction_log_prob(self, panoramas, actions, steps, tokens, lengths) -> torch.Tensor:
         """log p(X | tau) = sum_i log p(w_i | w_<i, tau) per trajectory: [B] (beam re-ranking uses it)."""
@@ -114,6 +113,11 @@ class MatchingCritic(nn.Module):
     def intrinsic_reward(self, panoramas, actions, steps, tokens, lengths) -> torch.Tensor:
         """R_intr = exp(mean_i log p(w_i | w_<i, tau)) per trajectory, in [0, 1]: [B]."""
         return length_normalised(self.instruction_log_prob(panoramas, actions, steps, tokens, lengths), lengths)
+
+
+def token_nll(token_log_probs: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """Mean negative log-likelihood per target token from `token_log_probs` [B, L] (0 at PAD)."""
+    return -token_log_probs.sum() / lengths.sum()
 
 
 def length_normalised(log_prob: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:

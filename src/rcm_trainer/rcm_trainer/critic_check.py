@@ -17,11 +17,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 from rcm_core.conventions import EVAL_CHUNK, SUCCESS_DISTANCE
-from rcm_core.critic import MatchingCritic
+from rcm_core.critic import MatchingCritic, length_normalised
 from rcm_core.model import Navigator
 
 from .context import Context
-from .critic_stage import critic_scores, token_batch
+from .critic_stage import token_batch
 
 ALTERNATIVES = 4  # other trajectories of the same house each instruction is also scored under
 
@@ -63,9 +63,9 @@ def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic
     for i in range(0, len(episodes), EVAL_CHUNK):
         chunk = episodes[i:i + EVAL_CHUNK]
         ro = agent.rollout(ctx.env, chunk, "greedy", record_critic=True)
-        inputs = ro.critic_inputs()
-        scores.append(critic_scores(ctx, critic, inputs, [e.instruction for e in chunk]).float().cpu())
-        contrast.append(_contrast_scores(ctx, critic, inputs, chunk))
+        r_intr, against_others = _scores(ctx, critic, ro.critic_inputs(), chunk)
+        scores.append(r_intr)
+        contrast.append(against_others)
         success.append(ro.final_distance <= SUCCESS_DISTANCE)
         results += ro.results
     navigator.train(was)
@@ -78,11 +78,14 @@ def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic
             "scores": r.tolist(), "success": ok.tolist(), "results": results}
 
 
-def _contrast_scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tensor, ...], chunk: list) -> np.ndarray:
-    """Per episode: mean log p(w | tau) minus its mean over up to ALTERNATIVES other trajectories of the
-    chunk in the same house, of other paths (0 where there is none)."""
+def _scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tensor, ...], chunk: list
+            ) -> tuple[torch.Tensor, np.ndarray]:
+    """Per episode, from one pass over its own trajectory: R_intr, and the mean log p(w | tau) minus its
+    mean over up to ALTERNATIVES other trajectories of the chunk in the same house, of other paths
+    (0 where there is none)."""
     panoramas, actions, steps = inputs
     tokens, lengths = token_batch(ctx, [e.instruction for e in chunk])
+    was = critic.training
     critic.eval()
     with ctx.autocast():
         own = critic.instruction_log_prob(panoramas, actions, steps, tokens, lengths).float()
@@ -91,4 +94,6 @@ def _contrast_scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.T
         for k in range(ALTERNATIVES):
             pick = torch.tensor([o[(i + k * 7) % len(o)] if o else i for i, o in enumerate(others)])
             alt += critic.instruction_log_prob(panoramas[pick], actions[pick], steps[pick], tokens, lengths).float()
-    return ((own - alt / ALTERNATIVES) / lengths.to(own.device).clamp(min=1)).cpu().numpy()
+    critic.train(was)
+    contrast = (own - alt / ALTERNATIVES) / lengths.to(own.device).clamp(min=1)
+    return length_normalised(own, lengths).cpu(), contrast.cpu().numpy()

@@ -17,7 +17,7 @@ import math
 import numpy as np
 import torch
 from rcm_core.conventions import EVAL_CHUNK, STOP, SUCCESS_DISTANCE
-from rcm_core.critic import MatchingCritic
+from rcm_core.critic import MatchingCritic, token_nll
 from rcm_core.dataset import Episode
 from rcm_core.env import PanoramicEnv
 from rcm_core.rollout import observation_tensors
@@ -126,7 +126,7 @@ def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | 
         tokens, lengths = token_batch(ctx, [e.instruction for e in batch])
         with ctx.autocast():
             logp = critic.token_log_probs(*teacher_trajectories(ctx.env, batch, ctx.device), tokens, lengths)
-            nll = -logp.sum() / lengths.sum()
+            nll = token_nll(logp, lengths)
             if cfg.contrast_weight <= 0:
                 return nll, {}
             contrast = contrast_loss(ctx, critic, batch, tokens, lengths, logp.float().sum(1), neg_rng,
