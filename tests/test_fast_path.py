@@ -170,3 +170,48 @@ def test_short_supervised_run_reaches_the_same_validation_metrics_in_bf16(tiny_w
     (sr32, spl32, loss32), (sr16, spl16, loss16) = scores["fp32"], scores["bf16"]
     assert abs(sr32 - sr16) <= 10 and abs(spl32 - spl16) <= 10, scores
     assert math.isfinite(loss16) and abs(loss32 - loss16) <= 0.25 * loss32, scores
+
+
+@pytest.mark.parametrize("cross_modal", [True, False])
+def test_text_feedback_decides_the_same_batched_step_by_step_and_in_beam_search(tiny_world: Path, tmp_path: Path,
+                                                                                cross_modal: bool) -> None:
+    """With `model.text_feedback` the textual context runs inside the recurrence: the teacher-forced
+    pass, one `step` per decision, a compacting greedy rollout and beam search see the same state."""
+    import numpy as np
+    from rcm_core.beam_search import beam_search
+    from rcm_trainer.context import Context
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "model.dropout=0.0", "common.precision=fp32",
+                                      "model.text_feedback=true"))
+    torch.manual_seed(0)
+    nav = ctx.new_navigator(cross_modal).eval()
+    assert nav.trajectory.lstm.input_size == 2 * nav.cfg.input_dim + nav.cfg.language_hidden
+    agent = NavigatorAgent(nav, ctx.vocab, precision="fp32")
+    eps = ctx.dataset.splits["train"][:12]
+    with torch.no_grad():
+        teacher = agent.rollout(ctx.env, eps, "teacher")
+        words = agent.encode([e.instruction for e in eps])
+        obs = ctx.env.reset(eps)
+        state = nav.init_state(len(eps), torch.device("cpu"))
+        assert len(state) == 3
+        prev = torch.zeros(len(eps), nav.cfg.input_dim)
+        from rcm_core.rollout import observation_tensors
+
+        for t in range(len(teacher.actions)):
+            pano, cand, mask = observation_tensors(obs, torch.device("cpu"))
+            logits, state = nav.step(words, pano, cand, mask, prev, state)
+            act = torch.from_numpy(np.maximum(obs.teacher, 0))
+            nll = -torch.log_softmax(logits, 1).gather(1, act[:, None]).squeeze(1)
+            on = teacher.active[t]
+            torch.testing.assert_close(nll[on], teacher.target_nll[t][on], rtol=1e-4, atol=1e-5)
+            prev = cand[torch.arange(len(eps)), act]
+            obs = ctx.env.step(np.where(on, act.numpy(), 0))
+        val = ctx.dataset.splits["val_unseen"][:24]
+        greedy = agent.rollout(ctx.env, val, "greedy")  # compacts its batch
+        replay = agent.rollout(ctx.env, val, "replay", replay=greedy.action_sequences())
+        for t in range(len(greedy.actions)):
+            on = greedy.active[t]
+            torch.testing.assert_close(greedy.log_prob[t][on], replay.log_prob[t][on], rtol=1e-4, atol=1e-5)
+        ep = ctx.dataset.splits["val_unseen"][0]
+        result = beam_search(nav, ctx.env, ep, agent.encode([ep.instruction]), 3, torch.device("cpu"))
+    assert result.finished

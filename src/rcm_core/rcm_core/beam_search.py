@@ -34,7 +34,7 @@ class Hypothesis:
     node: int
     heading: float
     logp: float  # log pi(tau | X) so far
-    state: tuple[torch.Tensor, torch.Tensor]
+    state: tuple[torch.Tensor, ...]
     prev: torch.Tensor
     nodes: list[int]
     panos: list[torch.Tensor] = field(default_factory=list)  # per decision [1, 36, D + 128]
@@ -93,7 +93,7 @@ def beam_search(model: Navigator, env: PanoramicEnv, episode: Episode, instructi
         env.states = states
         pano, cand, mask = observation_tensors(env.observe(), device)
         n = len(live)
-        state = (torch.cat([h.state[0] for h in live]), torch.cat([h.state[1] for h in live]))
+        state = tuple(torch.cat(parts) for parts in zip(*(h.state for h in live)))
         prev = torch.cat([h.prev for h in live])
         logits, new_state = model.step(instruction.expand(n), pano, cand, mask, prev, state)
         logp = torch.log_softmax(logits, 1).cpu().numpy()
@@ -106,7 +106,7 @@ def beam_search(model: Navigator, env: PanoramicEnv, episode: Episode, instructi
         for score, i, k in options[:beam_size]:
             h = live[i]
             panos, acts = h.panos + [pano[i:i + 1]], h.acts + [cand[i:i + 1, k]]
-            hs = (new_state[0][i:i + 1], new_state[1][i:i + 1])
+            hs = tuple(s[i:i + 1] for s in new_state)
             if k == STOP:
                 finished.append(Hypothesis(h.node, h.heading, float(score), hs, cand[i:i + 1, k], h.nodes, panos,
                                            acts))

@@ -55,7 +55,7 @@ class MatchingCritic(nn.Module):
         mask = torch.arange(t, device=panoramas.device)[None, :] < steps.to(panoramas.device)[:, None]
         panoramas = self.drop(panoramas.to(compute_dtype(panoramas)))  # cast once, not per use
         # h_t = LSTM([v_t, a_t], h_{t-1}): the action taken at each step is the cell's action input
-        _, hs, state = self.trajectory.sequence(panoramas, actions, self.trajectory.init_state(b, panoramas.device),
+        _, hs, state, _ = self.trajectory.sequence(panoramas, actions, self.trajectory.init_state(b, panoramas.device),
                                                 active=mask)
         return hs, mask, state
 

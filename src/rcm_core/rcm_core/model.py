@@ -23,6 +23,7 @@ previous actions' LSTM input projection are computed for all T steps at once. `s
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -47,6 +48,9 @@ class NavigatorConfig:
     action_dim: int = K.ACTION_DIM  # W_c and W_u project to this
     dropout: float = K.DROPOUT
     cross_modal: bool = True  # False: the seq2seq baseline of the ablation
+    # True: the trajectory LSTM also reads the previous decision's textual context (a deviation, as
+    # the follower of Speaker-Follower and R2R-EnvDrop feed their attended state back); docs/models.md
+    text_feedback: bool = False
 
     @property
     def input_dim(self) -> int:
@@ -225,11 +229,18 @@ def lstm_by_length(lstm: nn.LSTM, x: torch.Tensor, lengths: torch.Tensor, segmen
 
 
 class CellWeights(NamedTuple):
-    """The trajectory LSTM's input weight split by input (v_t | a_{t-1}) and its bias, in one dtype."""
+    """The trajectory LSTM's input weight split by input (v_t | a_{t-1} | what is read back, if any)
+    and its bias, in one dtype."""
 
     w_v: torch.Tensor
     w_a: torch.Tensor
     bias: torch.Tensor
+    w_r: torch.Tensor | None = None
+
+
+# read(h_{t-1}, h_t) -> the context the next step's LSTM input gets back ([B, R]), and its share of
+# the gates of the next step are computed from it
+Reader = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 class TrajectoryCell(nn.Module):
@@ -239,16 +250,20 @@ class TrajectoryCell(nn.Module):
     its matmuls follow autocast; over a sequence, the panorama keys and the a_{t-1} share of the input
     projection are computed for all steps at once, and only the h-dependent part runs step by step."""
 
-    def __init__(self, input_dim: int, hidden: int, attention_dim: int, dropout: float) -> None:
+    def __init__(self, input_dim: int, hidden: int, attention_dim: int, dropout: float, read_dim: int = 0) -> None:
         super().__init__()
         self.hidden = hidden
         self.input_dim = input_dim
+        self.read_dim = read_dim  # > 0: the LSTM input also gets a context read back from the last step
         self.history_attention = Attention(hidden, input_dim, attention_dim)
-        self.lstm = nn.LSTMCell(2 * input_dim, hidden)
+        self.lstm = nn.LSTMCell(2 * input_dim + read_dim, hidden)
         self.drop = Dropout(dropout)
 
-    def init_state(self, batch: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    def init_state(self, batch: int, device: torch.device) -> tuple[torch.Tensor, ...]:
+        """(h, c), and the context read back (zeros at the start) when `read_dim` > 0."""
         z = torch.zeros(batch, self.hidden, device=device)
+        if self.read_dim:
+            return z, z.clone(), torch.zeros(batch, self.read_dim, device=device)
         return z, z.clone()
 
     def split_weights(self, dtype: torch.dtype) -> CellWeights:
@@ -257,37 +272,51 @@ class TrajectoryCell(nn.Module):
         a full-size gradient."""
         d = self.input_dim
         w = self.lstm.weight_ih
-        return CellWeights(w[:, :d].to(dtype), w[:, d:].to(dtype), self.lstm.bias_ih.to(dtype))
+        w_r = w[:, 2 * d:].to(dtype) if self.read_dim else None
+        return CellWeights(w[:, :d].to(dtype), w[:, d:2 * d].to(dtype), self.lstm.bias_ih.to(dtype), w_r)
 
-    def sequence(self, panoramas: torch.Tensor, prev_actions: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor],
-                 active: torch.Tensor | None = None, weights: CellWeights | None = None
-                 ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+    def sequence(self, panoramas: torch.Tensor, prev_actions: torch.Tensor, state: tuple[torch.Tensor, ...],
+                 active: torch.Tensor | None = None, weights: CellWeights | None = None, read: Reader | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, ...], torch.Tensor | None]:
         """panoramas [B, T, 36, D+128], prev_actions [B, T, D+128] (a_{t-1}) -> (v_t [B, T, D+128],
-        h_t [B, T, H], the final state). Where `active` [B, T] is False the state is carried over
-        unchanged (finished trajectories); h_t is still reported there. `weights`: `split_weights`,
-        when the caller runs many sequences (one step each) with the same parameters."""
+        h_t [B, T, H], the final state, what `read` returned at each step [B, T, R] or None). Where
+        `active` [B, T] is False the state is carried over unchanged (finished trajectories); h_t is
+        still reported there. `weights`: `split_weights`, when the caller runs many sequences (one
+        step each) with the same parameters. With `read_dim` > 0, `read` gives the context the next
+        step's LSTM input gets back (state[2] holds the last one)."""
+        if bool(self.read_dim) != (read is not None):
+            raise ValueError("a trajectory cell with read_dim > 0 needs `read`, and only such a cell takes one")
         dtype = compute_dtype(panoramas)
-        w_v, w_a, bias = weights if weights is not None else self.split_weights(dtype)
+        w_v, w_a, bias, w_r = weights if weights is not None else self.split_weights(dtype)
         # Per-step pieces come from unbind, whose backward stacks the steps' gradients once (indexing
         # [:, i] would build and add a full-size gradient per step).
         keys = self.history_attention.w_x(panoramas).unbind(1)  # T x [B, 36, A]
         prev_gates = F.linear(prev_actions.to(dtype), w_a, bias).unbind(1)  # T x [B, 4H]
-        h, c = state
-        v_all, h_all = [], []
+        h, c = state[0], state[1]
+        back = state[2] if read is not None else None
+        v_all, h_all, read_all = [], [], []
         for i, pano in enumerate(panoramas.unbind(1)):
             v_t, _ = self.history_attention(self.drop(h), pano, keys=keys[i])
             gates = F.linear(v_t.to(dtype), w_v) + prev_gates[i] + F.linear(h, self.lstm.weight_hh, self.lstm.bias_hh)
+            if back is not None:
+                gates = gates + F.linear(back.to(dtype), w_r)
             gi, gf, gg, go = gates.float().chunk(4, 1)
             c_new = torch.sigmoid(gf) * c + torch.sigmoid(gi) * torch.tanh(gg)
             h_new = torch.sigmoid(go) * torch.tanh(c_new)
-            if active is not None:
-                keep = active[:, i, None]
+            keep = active[:, i, None] if active is not None else None
+            if read is not None:
+                got = read(h, h_new)
+                read_all.append(got)
+                back = got if keep is None else torch.where(keep, got, back)
+            if keep is not None:
                 h, c = torch.where(keep, h_new, h), torch.where(keep, c_new, c)
             else:
                 h, c = h_new, c_new
             v_all.append(v_t)
             h_all.append(h_new)
-        return torch.stack(v_all, 1), torch.stack(h_all, 1), (h, c)
+        final = (h, c) if back is None else (h, c, back)
+        reads = torch.stack(read_all, 1) if read_all else None
+        return torch.stack(v_all, 1), torch.stack(h_all, 1), final, reads
 
 
 class Navigator(nn.Module):
@@ -298,7 +327,8 @@ class Navigator(nn.Module):
         self.cfg = cfg
         d = cfg.input_dim
         self.encoder = InstructionEncoder(cfg.vocab_size, cfg.embedding_dim, cfg.language_hidden, cfg.dropout)
-        self.trajectory = TrajectoryCell(d, cfg.trajectory_hidden, cfg.history_attention_dim, cfg.dropout)
+        self.trajectory = TrajectoryCell(d, cfg.trajectory_hidden, cfg.history_attention_dim, cfg.dropout,
+                                         cfg.language_hidden if cfg.text_feedback else 0)
         text_query = cfg.trajectory_hidden
         self.text_attention = Attention(text_query, cfg.language_hidden, cfg.text_attention_dim)
         # cross-modal: c_text queries the panorama; seq2seq: the history context is reused as is
@@ -311,12 +341,14 @@ class Navigator(nn.Module):
         words, mask = self.encoder(tokens, lengths)
         return EncodedInstruction(words, mask, self.text_attention.w_x(words))  # keys once per instruction
 
-    def init_state(self, batch: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    def init_state(self, batch: int, device: torch.device) -> tuple[torch.Tensor, ...]:
+        """The recurrent state: (h, c), plus the last textual context with `text_feedback`. Callers
+        treat it as a tuple of [B, ...] tensors (select, concatenate rows)."""
         return self.trajectory.init_state(batch, device)
 
     def step(self, instruction: EncodedInstruction, panorama: torch.Tensor, candidates: torch.Tensor,
-             cand_mask: torch.Tensor, prev_action: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor],
-             weights: CellWeights | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+             cand_mask: torch.Tensor, prev_action: torch.Tensor, state: tuple[torch.Tensor, ...],
+             weights: CellWeights | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         """One decision. panorama [B, 36, D+128], candidates [B, K, D+128] (0 = STOP) -> logits [B, K] (fp32).
         A rollout passes `weights` (`self.trajectory.split_weights`) to split the LSTM weight once."""
         logits, state = self.decide_sequence(instruction, panorama[:, None], candidates[:, None], cand_mask[:, None],
@@ -325,8 +357,8 @@ class Navigator(nn.Module):
 
     def decide_sequence(self, instruction: EncodedInstruction, panoramas: torch.Tensor, candidates: torch.Tensor,
                         cand_mask: torch.Tensor, prev_actions: torch.Tensor,
-                        state: tuple[torch.Tensor, torch.Tensor] | None = None, weights: CellWeights | None = None
-                        ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+                        state: tuple[torch.Tensor, ...] | None = None, weights: CellWeights | None = None
+                        ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         """T decisions whose previous actions are known in advance: panoramas [B, T, 36, D+128],
         candidates [B, T, K, D+128], cand_mask [B, T, K], prev_actions [B, T, D+128] (a_{t-1}; zeros at
         the start) -> (logits [B, T, K] in fp32, the state after the last step)."""
@@ -337,14 +369,21 @@ class Navigator(nn.Module):
         pano = self.drop(panoramas.to(dtype))
         state = state if state is not None else self.init_state(b, panoramas.device)
         h_start = state[0]
-        v_t, h_t, state = self.trajectory.sequence(pano, prev_actions, state, weights=weights)  # the only recurrence
+        read = None
+        if self.cfg.text_feedback:  # c_text is computed inside the recurrence, which reads it back
+            def read(h_prev: torch.Tensor, h_now: torch.Tensor) -> torch.Tensor:
+                query = h_now if self.cfg.cross_modal else h_prev
+                return self.text_attention(self.drop(query), words, word_mask, keys=text_keys)[0]
+        v_t, h_t, state, c_text = self.trajectory.sequence(pano, prev_actions, state, weights=weights, read=read)
         if self.cfg.cross_modal:
-            c_text, _ = self.text_attention(self.drop(h_t), words, word_mask, keys=text_keys)  # [B, T, H]
+            if c_text is None:  # h_t does not depend on c_text: all T steps at once
+                c_text, _ = self.text_attention(self.drop(h_t), words, word_mask, keys=text_keys)  # [B, T, H]
             c_vis, _ = self.visual_attention(c_text.reshape(b * t, -1), pano.reshape(b * t, views, d))
             c_vis = c_vis.view(b, t, d)
         else:  # seq2seq: h_{t-1} queries the words; the history context is the visual context
-            h_prev = torch.cat([h_start[:, None], h_t[:, :-1]], 1)
-            c_text, _ = self.text_attention(self.drop(h_prev), words, word_mask, keys=text_keys)
+            if c_text is None:
+                h_prev = torch.cat([h_start[:, None], h_t[:, :-1]], 1)
+                c_text, _ = self.text_attention(self.drop(h_prev), words, word_mask, keys=text_keys)
             c_vis = v_t
         query = self.w_c(self.drop(torch.cat([h_t.to(dtype), c_text.to(dtype), c_vis.to(dtype)], dim=2)))  # [B, T, A]
         keys = self.w_u(self.drop(candidates.to(dtype)))  # [B, T, K, A]

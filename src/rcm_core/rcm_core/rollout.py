@@ -148,7 +148,7 @@ class NavigatorAgent:
                 running = running if rows is None else running[rows]
                 if int(running.sum()) <= COMPACT_AT * len(running):  # drop finished episodes from the batch
                     rows = running.nonzero().squeeze(1) if rows is None else rows[running]
-                    state, prev = (state[0][running], state[1][running]), prev[running]
+                    state, prev = tuple(s[running] for s in state), prev[running]
                     instruction = EncodedInstruction(*(x[running] for x in instruction))
             pano, cand, mask = observation_tensors(obs, self.device, dtype)
             sub = (pano, cand, mask) if rows is None else (pano[rows], cand[rows], mask[rows])

@@ -71,7 +71,7 @@ class Decision:
 class _Episode:
     serial: int
     step: int
-    state: tuple[torch.Tensor, torch.Tensor]
+    state: tuple[torch.Tensor, ...]
     prev: torch.Tensor
     last_move: MoveCommand | None = None
     plan: list[str] | None = None  # beam mode: the chosen path's viewpoints, from the start

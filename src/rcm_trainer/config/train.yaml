@@ -23,6 +23,7 @@ model:
   visual_attention_dim: 256
   action_dim: 256
   dropout: 0.5
+  text_feedback: false
 critic:
   iterations: 2000
   lr: 0.0001

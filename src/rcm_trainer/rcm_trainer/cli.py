@@ -7,6 +7,7 @@
     rcm_train sil --init runs/x/rl.pt --critic C --split train --save runs/x/sil.pt
     rcm_train evaluate --checkpoint runs/x/rl.pt --split val_unseen [--mode greedy|sample|beam --critic C]
     rcm_train language --checkpoint runs/x/rl.pt [--splits val_seen val_unseen]   # does it read the words?
+    rcm_train reading --checkpoint runs/x/sl.pt [--split train]        # at which steps does it read?
     rcm_train critic-check --checkpoint runs/x/sl.pt --critic C [--plot roc.png]  # does the critic tell?
 
 Options shared by all: --schedule quick (a 10-minute smoke run), --config YAML, --set stage.key=value
@@ -75,6 +76,12 @@ def _parser() -> argparse.ArgumentParser:
     p = add("language", "the language-use check of a navigator: own vs another path's instruction, no vision")
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--splits", nargs="+", default=["val_seen", "val_unseen"])
+    p = add("reading", "per decision along the reference path: p(teacher action) with the own or another path's "
+                       "instruction or no vision, and the textual attention's entropy")
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--split", default="train")
+    p.add_argument("--episodes", type=int, default=512, help="the split's first N episodes (0 = all)")
+    p.add_argument("--steps", type=int, default=6)
     p = add("critic-check", "ROC AUC of the critic's R_intr: a navigator's successful vs failed trajectories")
     p.add_argument("--checkpoint", type=Path, required=True, help="the navigator whose trajectories are scored")
     p.add_argument("--critic", type=Path, required=True)
@@ -162,6 +169,19 @@ def _run(args: argparse.Namespace, cfg) -> int:
                   "paths with one trajectory "
                   f"{100 * f['paths_one_trajectory']:.0f} %")
         print(json.dumps(figures))
+    elif args.command == "reading":
+        from .reading import format_profile, reading_profile
+        if args.episodes < 0 or args.steps < 1:
+            raise ValueError("--episodes must be >= 0 and --steps >= 1")
+        if args.split not in ctx.dataset.splits:
+            raise ValueError(f"--split {args.split!r}: the data has {', '.join(ctx.dataset.splits)}")
+        episodes = ctx.dataset.splits[args.split]
+        episodes = episodes[:args.episodes] if args.episodes else episodes
+        profile = reading_profile(ctx.load_navigator(args.checkpoint), ctx.vocab, ctx.dataset, episodes,
+                                  ctx.cfg.common.max_steps, args.steps, ctx.cfg.common.seed, ctx.precision)
+        print(f"{args.split}, {len(episodes)} episodes, teacher-forced:")
+        print(format_profile(profile))
+        print(json.dumps(profile))
     elif args.command == "critic-check":
         from .critic_check import critic_separation
         check = critic_separation(ctx, ctx.load_navigator(args.checkpoint), ctx.load_critic(args.critic), args.split)

@@ -53,6 +53,8 @@ class ModelConfig:
     visual_attention_dim: int = K.VISUAL_ATTENTION_DIM
     action_dim: int = K.ACTION_DIM
     dropout: float = K.DROPOUT
+    # the trajectory LSTM also reads the previous textual context (a deviation; rcm_core.model)
+    text_feedback: bool = False
 
 
 @dataclass

@@ -1,0 +1,118 @@
+"""Where in the episode does a navigator read its instruction? A per-step profile, teacher-forced.
+
+The language-use check (`language_use`) says whether a navigator reads at all; this says when. Along
+the reference path of each episode (teacher forcing, no dropout), at decision t:
+- `p_own`: the mean probability of the teacher's action with the episode's own instruction;
+- `p_other_path`: the same with another path's instruction of the house (`other_path_instructions`);
+- `p_no_vision`: the same with every image feature zeroed;
+- `p_straightest`: how often the teacher's action is the candidate nearest the agent's heading (STOP
+  decisions left out), the share a walker that never turns would get right;
+- `text_entropy` / `uniform_entropy`: the entropy of the textual attention over the words against a
+  uniform one's (log of the words): near the uniform value the attention reads nothing in particular;
+- `text_centre`: where the textual attention's mass lies, as a fraction of the instruction.
+A navigator that follows its instruction has `p_own` well above `p_other_path` at every step, not
+only the first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from rcm_core.dataset import Episode, R2RDataset
+from rcm_core.env import PanoramicEnv
+from rcm_core.geometry import wrap_angle
+from rcm_core.model import Navigator
+from rcm_core.rollout import NavigatorAgent
+from rcm_core.vocabulary import Vocabulary
+
+from .language_use import other_path_instructions, without_vision
+
+
+def _teacher_pass(agent: NavigatorAgent, dataset: R2RDataset, episodes: list[Episode], max_steps: int):
+    """(p of the teacher action [T, B], active [T, B], textual attention [B, T, L] or None, word mask [B, L])."""
+    seen: list[torch.Tensor] = []
+    mask_box: list[torch.Tensor] = []
+
+    def hook(_module, inputs, output) -> None:
+        seen.append(output[1].detach())
+        if len(inputs) > 2 and inputs[2] is not None:
+            mask_box[:] = [inputs[2]]
+
+    handle = agent.policy.text_attention.register_forward_hook(hook)
+    try:
+        with torch.no_grad():
+            ro = agent.rollout(PanoramicEnv(dataset, max_steps), episodes, "teacher")
+    finally:
+        handle.remove()
+    p = torch.exp(-torch.stack(ro.target_nll)).float().numpy()
+    active = np.stack(ro.active)
+    if not seen:
+        return p, active, None, None
+    att = seen[0] if seen[0].dim() == 3 else torch.stack(seen, 1)  # per-step calls (text feedback)
+    return p, active, att.float().numpy(), mask_box[0].numpy() if mask_box else None
+
+
+def straightest_share(dataset: R2RDataset, episodes: list[Episode], max_steps: int, steps: int) -> list[float]:
+    """Per decision t < steps, the share of non-STOP teacher actions that go to the candidate nearest
+    the agent's heading."""
+    env = PanoramicEnv(dataset, max_steps)
+    obs = env.reset(episodes)
+    hits: list[list[bool]] = [[] for _ in range(steps)]
+    t = 0
+    while not env.all_done and t < steps:
+        for i, st in enumerate(env.states):
+            if st.done or obs.teacher[i] <= 0:
+                continue
+            c = env.candidates(st.episode.scan, st.node)
+            hits[t].append(int(np.argmin(np.abs(wrap_angle(c.heading - st.heading)))) + 1 == obs.teacher[i])
+        obs = env.step(np.where(obs.done, 0, np.maximum(obs.teacher, 0)))
+        t += 1
+    return [float(np.mean(h)) if h else float("nan") for h in hits]
+
+
+def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, episodes: list[Episode],
+                    max_steps: int, steps: int = 6, seed: int = 0, precision: str = "fp32") -> dict[str, list[float]]:
+    """The figures of the module docstring for decisions 0 .. steps-1 (lists, one value per step)."""
+    was_training = model.training
+    model.eval()
+    agent = NavigatorAgent(model, vocab, next(model.parameters()).device, precision)
+    try:
+        p_own, active, att, word_mask = _teacher_pass(agent, dataset, episodes, max_steps)
+        p_other, active_other, _, _ = _teacher_pass(
+            agent, dataset, other_path_instructions(episodes, np.random.default_rng(seed)), max_steps)
+        p_blind, _, _, _ = _teacher_pass(agent, without_vision(dataset), episodes, max_steps)
+    finally:
+        model.train(was_training)
+    steps = min(steps, len(active))
+    out: dict[str, list[float]] = {"p_own": [], "p_other_path": [], "p_no_vision": [], "text_entropy": [],
+                                   "uniform_entropy": [], "text_centre": [], "decisions": []}
+    words = word_mask.sum(1) if word_mask is not None else None
+    for t in range(steps):
+        on = active[t]
+        out["decisions"].append(int(on.sum()))
+        out["p_own"].append(float(p_own[t][on].mean()))
+        out["p_other_path"].append(float(p_other[t][active_other[t]].mean()))  # the same path, so the same steps
+        out["p_no_vision"].append(float(p_blind[t][on].mean()))
+        if att is not None and words is not None:
+            w = att[on, t]
+            ent = -(w * np.log(np.clip(w, 1e-12, None))).sum(1)
+            pos = np.arange(w.shape[1])[None, :] / np.maximum(words[on, None] - 1, 1)
+            out["text_entropy"].append(float(ent.mean()))
+            out["uniform_entropy"].append(float(np.log(words[on]).mean()))
+            out["text_centre"].append(float((w * pos).sum(1).mean()))
+    out["p_straightest"] = straightest_share(dataset, episodes, max_steps, steps)
+    return out
+
+
+def format_profile(profile: dict[str, list[float]]) -> str:
+    """A small table, one column per decision."""
+    rows = [("decision t", [str(t) for t in range(len(profile["p_own"]))])]
+    labels = (("p(a*) own instruction", "p_own"), ("p(a*) another path's", "p_other_path"),
+              ("p(a*) no vision", "p_no_vision"), ("a* = straightest", "p_straightest"),
+              ("text attention entropy", "text_entropy"), ("  uniform entropy", "uniform_entropy"),
+              ("text attention centre", "text_centre"))
+    for label, key in labels:
+        if profile.get(key):
+            rows.append((label, [f"{v:.2f}" for v in profile[key]]))
+    width = max(len(label) for label, _ in rows)
+    return "\n".join(f"{label:<{width}}  " + " ".join(f"{v:>5}" for v in values) for label, values in rows)

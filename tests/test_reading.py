@@ -1,0 +1,78 @@
+"""The reading profile: per-step teacher-action probabilities and what the textual attention does.
+
+Checked on the tiny world against facts that hold by construction: probabilities are probabilities,
+the attention's entropy never exceeds the uniform one's and equals it when the textual keys carry
+nothing, and a navigator whose action scores ignore the words gives the same p(a*) with any
+instruction."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import small_config
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_world: Path, tiny_models: dict, tmp_path_factory: pytest.TempPathFactory):
+    from rcm_trainer.context import Context
+
+    ctx = Context.create(small_config(tiny_world, tmp_path_factory.mktemp("reading"), "common.precision=fp32"))
+    return ctx, ctx.load_navigator(tiny_models["navigator"])
+
+
+def _profile(ctx, model):
+    from rcm_trainer.reading import reading_profile
+
+    return reading_profile(model, ctx.vocab, ctx.dataset, ctx.dataset.splits["train"], ctx.cfg.common.max_steps, 4)
+
+
+def test_profile_of_a_trained_navigator_is_well_formed(trained) -> None:
+    ctx, model = trained
+    model.train()
+    prof = _profile(ctx, model)
+    assert model.training  # the profile runs without dropout and hands the model back as it was
+    assert prof["decisions"][0] == len(ctx.dataset.splits["train"])
+    assert all(a >= b for a, b in zip(prof["decisions"], prof["decisions"][1:]))
+    for key in ("p_own", "p_other_path", "p_no_vision", "p_straightest", "text_centre"):
+        assert all(0.0 <= v <= 1.0 for v in prof[key] if not np.isnan(v)), key
+    assert all(e <= u + 1e-5 for e, u in zip(prof["text_entropy"], prof["uniform_entropy"]))
+    # p_own at step 0 is the mean p of the teacher's first action under the navigator's own forward pass
+    from rcm_core.rollout import NavigatorAgent
+    with torch.no_grad():
+        ro = NavigatorAgent(model.eval(), ctx.vocab).rollout(ctx.env, ctx.dataset.splits["train"], "teacher")
+    assert prof["p_own"][0] == pytest.approx(float(torch.exp(-ro.target_nll[0]).mean()), abs=1e-5)
+
+
+def test_attention_without_textual_keys_is_uniform_and_blind_scoring_ignores_the_words(trained) -> None:
+    ctx, model = trained
+    import copy
+
+    blank = copy.deepcopy(model)
+    with torch.no_grad():
+        blank.text_attention.w_x.weight.zero_()  # every word gets the same score
+    prof = _profile(ctx, blank)
+    assert prof["text_entropy"] == pytest.approx(prof["uniform_entropy"], abs=1e-4)
+    assert prof["text_centre"] == pytest.approx([0.5] * len(prof["text_centre"]), abs=1e-4)
+    with torch.no_grad():  # and the action scores no longer see c_text (nor c_vis, which c_text steers)
+        h = blank.cfg.trajectory_hidden
+        blank.w_c.weight[:, h:].zero_()
+    prof = _profile(ctx, blank)
+    assert prof["p_other_path"] == pytest.approx(prof["p_own"], abs=1e-5)
+
+
+def test_cli_reading_prints_the_profile_and_rejects_an_unknown_split(tiny_world: Path, tiny_models: dict,
+                                                                      tmp_path: Path) -> None:
+    base = [sys.executable, "-m", "rcm_trainer.cli", "reading", "--checkpoint", str(tiny_models["navigator"]),
+            "--data", str(tiny_world), "--out", str(tmp_path), "--set", "common.progress=false", "--steps", "3"]
+    run = subprocess.run(base, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "p(a*) another path's" in run.stdout
+    assert len(json.loads(run.stdout.strip().splitlines()[-1])["p_own"]) == 3
+    bad = subprocess.run(base + ["--split", "nope"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 1 and bad.stderr.strip().count("\n") == 0 and "nope" in bad.stderr
