@@ -172,20 +172,25 @@ def test_short_supervised_run_reaches_the_same_validation_metrics_in_bf16(tiny_w
     assert math.isfinite(loss16) and abs(loss32 - loss16) <= 0.25 * loss32, scores
 
 
-@pytest.mark.parametrize("cross_modal", [True, False])
-def test_text_feedback_decides_the_same_batched_step_by_step_and_in_beam_search(tiny_world: Path, tmp_path: Path,
-                                                                                cross_modal: bool) -> None:
-    """With `model.text_feedback` the textual context runs inside the recurrence: the teacher-forced
-    pass, one `step` per decision, a compacting greedy rollout and beam search see the same state."""
+@pytest.mark.parametrize(("switch", "cross_modal"), [("model.text_feedback=true", True),
+                                                     ("model.text_feedback=true", False),
+                                                     ("model.action_hidden=16", True)])
+def test_model_switches_decide_the_same_batched_step_by_step_and_in_beam_search(tiny_world: Path, tmp_path: Path,
+                                                                                switch: str, cross_modal: bool) -> None:
+    """With `model.text_feedback` the textual context runs inside the recurrence (and the state carries
+    it); with `model.action_hidden` the action query has a hidden layer. Either way the teacher-forced
+    pass, one `step` per decision, a compacting greedy rollout and beam search agree."""
     import numpy as np
     from rcm_core.beam_search import beam_search
     from rcm_trainer.context import Context
 
-    ctx = Context.create(small_config(tiny_world, tmp_path, "model.dropout=0.0", "common.precision=fp32",
-                                      "model.text_feedback=true"))
+    ctx = Context.create(small_config(tiny_world, tmp_path, "model.dropout=0.0", "common.precision=fp32", switch))
     torch.manual_seed(0)
     nav = ctx.new_navigator(cross_modal).eval()
-    assert nav.trajectory.lstm.input_size == 2 * nav.cfg.input_dim + nav.cfg.language_hidden
+    feedback = switch.startswith("model.text_feedback")
+    reads = nav.cfg.language_hidden if feedback else 0
+    assert nav.trajectory.lstm.input_size == 2 * nav.cfg.input_dim + reads
+    assert (nav.w_m is not None) == (not feedback)
     agent = NavigatorAgent(nav, ctx.vocab, precision="fp32")
     eps = ctx.dataset.splits["train"][:12]
     with torch.no_grad():
@@ -193,7 +198,7 @@ def test_text_feedback_decides_the_same_batched_step_by_step_and_in_beam_search(
         words = agent.encode([e.instruction for e in eps])
         obs = ctx.env.reset(eps)
         state = nav.init_state(len(eps), torch.device("cpu"))
-        assert len(state) == 3
+        assert len(state) == (3 if feedback else 2)
         prev = torch.zeros(len(eps), nav.cfg.input_dim)
         from rcm_core.rollout import observation_tensors
 

@@ -51,6 +51,9 @@ class NavigatorConfig:
     # True: the trajectory LSTM also reads the previous decision's textual context (a deviation, as
     # the follower of Speaker-Follower and R2R-EnvDrop feed their attended state back); docs/models.md
     text_feedback: bool = False
+    # > 0: [h_t, c_text, c_vis] pass a tanh layer of this width before W_c (a deviation: the paper's
+    # action query is linear in the three contexts); 0 = as published
+    action_hidden: int = 0
 
     @property
     def input_dim(self) -> int:
@@ -333,7 +336,9 @@ class Navigator(nn.Module):
         self.text_attention = Attention(text_query, cfg.language_hidden, cfg.text_attention_dim)
         # cross-modal: c_text queries the panorama; seq2seq: the history context is reused as is
         self.visual_attention = Attention(cfg.language_hidden, d, cfg.visual_attention_dim) if cfg.cross_modal else None
-        self.w_c = nn.Linear(cfg.trajectory_hidden + cfg.language_hidden + d, cfg.action_dim, bias=False)
+        contexts = cfg.trajectory_hidden + cfg.language_hidden + d
+        self.w_m = nn.Linear(contexts, cfg.action_hidden) if cfg.action_hidden else None
+        self.w_c = nn.Linear(cfg.action_hidden or contexts, cfg.action_dim, bias=False)
         self.w_u = nn.Linear(d, cfg.action_dim, bias=False)
         self.drop = Dropout(cfg.dropout)
 
@@ -385,7 +390,10 @@ class Navigator(nn.Module):
                 h_prev = torch.cat([h_start[:, None], h_t[:, :-1]], 1)
                 c_text, _ = self.text_attention(self.drop(h_prev), words, word_mask, keys=text_keys)
             c_vis = v_t
-        query = self.w_c(self.drop(torch.cat([h_t.to(dtype), c_text.to(dtype), c_vis.to(dtype)], dim=2)))  # [B, T, A]
+        contexts = torch.cat([h_t.to(dtype), c_text.to(dtype), c_vis.to(dtype)], dim=2)
+        if self.w_m is not None:
+            contexts = torch.tanh(self.w_m(self.drop(contexts)))
+        query = self.w_c(self.drop(contexts))  # [B, T, A]
         keys = self.w_u(self.drop(candidates.to(dtype)))  # [B, T, K, A]
         logits = torch.matmul(keys, query.unsqueeze(3).to(keys.dtype)).squeeze(3).float()
         return logits.masked_fill(~cand_mask, float("-inf")), state

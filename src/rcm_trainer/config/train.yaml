@@ -24,6 +24,7 @@ model:
   action_dim: 256
   dropout: 0.5
   text_feedback: false
+  action_hidden: 0
 critic:
   iterations: 2000
   lr: 0.0001

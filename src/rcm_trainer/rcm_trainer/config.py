@@ -55,6 +55,7 @@ class ModelConfig:
     dropout: float = K.DROPOUT
     # the trajectory LSTM also reads the previous textual context (a deviation; rcm_core.model)
     text_feedback: bool = False
+    action_hidden: int = 0  # > 0: a tanh layer before W_c (a deviation; rcm_core.model)
 
 
 @dataclass
