@@ -64,6 +64,24 @@ def test_attention_without_textual_keys_is_uniform_and_blind_scoring_ignores_the
         blank.w_c.weight[:, h:].zero_()
     prof = _profile(ctx, blank)
     assert prof["p_other_path"] == pytest.approx(prof["p_own"], abs=1e-5)
+    for f in prof["by_kind"].values():
+        assert f["p_other_path"] == pytest.approx(f["p_own"], abs=1e-5)
+
+
+def test_decision_kinds_cover_every_teacher_decision_once(trained) -> None:
+    from rcm_trainer.reading import INACTIVE, STOPS, TURN, decision_kinds
+
+    ctx, model = trained
+    eps = ctx.dataset.splits["train"]
+    kinds = decision_kinds(ctx.dataset, eps, ctx.cfg.common.max_steps)
+    assert (kinds[0] != STOPS).all()  # reference paths have at least one edge
+    for b, e in enumerate(eps):  # one decision per edge and a STOP, then nothing
+        col = kinds[:, b]
+        assert list(col[:len(e.path)]).count(STOPS) == 1 and col[len(e.path) - 1] == STOPS
+        assert (col[len(e.path):] == INACTIVE).all()
+    assert (kinds == TURN).any()
+    prof = _profile(ctx, model)
+    assert sum(f["decisions"] for f in prof["by_kind"].values()) == int((kinds >= 0).sum())
 
 
 def test_cli_reading_prints_the_profile_and_rejects_an_unknown_split(tiny_world: Path, tiny_models: dict,

@@ -9,12 +9,16 @@ the reference path of each episode (teacher forcing, no dropout), at decision t:
   decisions left out), the share a walker that never turns would get right;
 - `text_entropy` / `uniform_entropy`: the entropy of the textual attention over the words against a
   uniform one's (log of the words): near the uniform value the attention reads nothing in particular;
-- `text_centre`: where the textual attention's mass lies, as a fraction of the instruction.
+- `text_centre`: where the textual attention's mass lies, as a fraction of the instruction;
+- `by_kind`: `p_own` and `p_other_path` over the decisions of one kind, at the first decision and
+  after it: STOP, a move to the straightest candidate, or a turn (any other move).
 A navigator that follows its instruction has `p_own` well above `p_other_path` at every step, not
 only the first.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 import torch
@@ -52,26 +56,34 @@ def _teacher_pass(agent: NavigatorAgent, dataset: R2RDataset, episodes: list[Epi
     return p, active, att.float().numpy(), mask_box[0].numpy() if mask_box else None
 
 
-def straightest_share(dataset: R2RDataset, episodes: list[Episode], max_steps: int, steps: int) -> list[float]:
-    """Per decision t < steps, the share of non-STOP teacher actions that go to the candidate nearest
-    the agent's heading."""
+INACTIVE, STOPS, STRAIGHT, TURN = -1, 0, 1, 2
+KINDS = {"stop": STOPS, "straight": STRAIGHT, "turn": TURN}
+
+
+def decision_kinds(dataset: R2RDataset, episodes: list[Episode], max_steps: int) -> np.ndarray:
+    """[T, B] the kind of each teacher decision along the reference path: STOPS, STRAIGHT (to the
+    candidate nearest the agent's heading), TURN (any other candidate), INACTIVE after the end."""
     env = PanoramicEnv(dataset, max_steps)
     obs = env.reset(episodes)
-    hits: list[list[bool]] = [[] for _ in range(steps)]
-    t = 0
-    while not env.all_done and t < steps:
+    rows = []
+    while not env.all_done:
+        kind = np.full(len(episodes), INACTIVE)
         for i, st in enumerate(env.states):
-            if st.done or obs.teacher[i] <= 0:
+            if st.done:
+                continue
+            if obs.teacher[i] == 0:
+                kind[i] = STOPS
                 continue
             c = env.candidates(st.episode.scan, st.node)
-            hits[t].append(int(np.argmin(np.abs(wrap_angle(c.heading - st.heading)))) + 1 == obs.teacher[i])
+            nearest = int(np.argmin(np.abs(wrap_angle(c.heading - st.heading)))) + 1
+            kind[i] = STRAIGHT if nearest == obs.teacher[i] else TURN
+        rows.append(kind)
         obs = env.step(np.where(obs.done, 0, np.maximum(obs.teacher, 0)))
-        t += 1
-    return [float(np.mean(h)) if h else float("nan") for h in hits]
+    return np.stack(rows)
 
 
 def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, episodes: list[Episode],
-                    max_steps: int, steps: int = 6, seed: int = 0, precision: str = "fp32") -> dict[str, list[float]]:
+                    max_steps: int, steps: int = 6, seed: int = 0, precision: str = "fp32") -> dict:
     """The figures of the module docstring for decisions 0 .. steps-1 (lists, one value per step)."""
     was_training = model.training
     model.eval()
@@ -84,7 +96,7 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
     finally:
         model.train(was_training)
     steps = min(steps, len(active))
-    out: dict[str, list[float]] = {"p_own": [], "p_other_path": [], "p_no_vision": [], "text_entropy": [],
+    out: dict[str, Any] = {"p_own": [], "p_other_path": [], "p_no_vision": [], "text_entropy": [],
                                    "uniform_entropy": [], "text_centre": [], "decisions": []}
     words = word_mask.sum(1) if word_mask is not None else None
     for t in range(steps):
@@ -100,11 +112,23 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
             out["text_entropy"].append(float(ent.mean()))
             out["uniform_entropy"].append(float(np.log(words[on]).mean()))
             out["text_centre"].append(float((w * pos).sum(1).mean()))
-    out["p_straightest"] = straightest_share(dataset, episodes, max_steps, steps)
+    kinds = decision_kinds(dataset, episodes, max_steps)
+    moves = [(kinds[t] == STRAIGHT)[kinds[t] >= STRAIGHT] for t in range(min(steps, len(kinds)))]
+    out["p_straightest"] = [float(m.mean()) if m.size else float("nan") for m in moves]
+    n = min(len(kinds), len(p_own))
+    kinds, p_own, p_other = kinds[:n], p_own[:n], p_other[:n]
+    by_kind = {}
+    for name, k in KINDS.items():
+        for when, rows in (("first", slice(0, 1)), ("later", slice(1, n))):
+            sel = kinds[rows] == k
+            if sel.any():
+                by_kind[f"{name}_{when}"] = {"decisions": int(sel.sum()), "p_own": float(p_own[rows][sel].mean()),
+                                             "p_other_path": float(p_other[rows][sel].mean())}
+    out["by_kind"] = by_kind
     return out
 
 
-def format_profile(profile: dict[str, list[float]]) -> str:
+def format_profile(profile: dict) -> str:
     """A small table, one column per decision."""
     rows = [("decision t", [str(t) for t in range(len(profile["p_own"]))])]
     labels = (("p(a*) own instruction", "p_own"), ("p(a*) another path's", "p_other_path"),
@@ -115,4 +139,8 @@ def format_profile(profile: dict[str, list[float]]) -> str:
         if profile.get(key):
             rows.append((label, [f"{v:.2f}" for v in profile[key]]))
     width = max(len(label) for label, _ in rows)
-    return "\n".join(f"{label:<{width}}  " + " ".join(f"{v:>5}" for v in values) for label, values in rows)
+    lines = [f"{label:<{width}}  " + " ".join(f"{v:>5}" for v in values) for label, values in rows]
+    lines.append("p(a*) by decision kind: own / another path's instruction (decisions)")
+    for name, f in profile.get("by_kind", {}).items():
+        lines.append(f"  {name:<15} {f['p_own']:.2f} / {f['p_other_path']:.2f}  ({f['decisions']})")
+    return "\n".join(lines)
