@@ -477,3 +477,24 @@ def test_roc_auc_is_the_share_of_correctly_ordered_pairs(tiny_world: Path, tiny_
     assert check["successes"] == sum(check["success"])
     assert np.isnan(check["auc"]) or 0.0 <= check["auc"] <= 1.0
     assert np.isnan(check["auc_contrast"]) or 0.0 <= check["auc_contrast"] <= 1.0
+
+
+def test_an_unknown_split_is_one_line_naming_it_before_anything_runs(tiny_world: Path, tiny_models: dict,
+                                                                      tmp_path: Path,
+                                                                      capsys: pytest.CaptureFixture) -> None:
+    from rcm_trainer.cli import main
+
+    nav, critic = str(tiny_models["navigator"]), str(tiny_models["critic"])
+    common = ["--data", str(tiny_world), "--out", str(tmp_path), "--set", "common.progress=false"]
+    commands = [["evaluate", "--checkpoint", nav, "--split", "nope"],
+                ["language", "--checkpoint", nav, "--splits", "val_seen", "nope"],
+                ["reading", "--checkpoint", nav, "--split", "nope"],
+                ["critic-check", "--checkpoint", nav, "--critic", critic, "--split", "nope"],
+                ["sil", "--init", nav, "--critic", critic, "--split", "nope", "--save", str(tmp_path / "s.pt")],
+                ["supervised", "--save", str(tmp_path / "x.pt"), "--set", "common.select_split=nope"],
+                ["critic", "--save", str(tmp_path / "c.pt"), "--set", "common.curve_splits=val_seen,nope"]]
+    for argv in commands:
+        assert main(argv + common) == 1, argv
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "'nope'" in err and "val_unseen" in err, (argv, err)
+    assert not (tmp_path / "x.pt").exists() and not (tmp_path / "s.pt").exists()

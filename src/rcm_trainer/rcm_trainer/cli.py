@@ -132,6 +132,7 @@ def _run(args: argparse.Namespace, cfg) -> int:
     if args.command == "pipeline":
         return run_pipeline(cfg, args.seeds, args.results, argv_text=" ".join(shlex.quote(a) for a in sys.argv))
     ctx = Context.create(cfg)
+    check_splits(args, cfg, list(ctx.dataset.splits))
     if args.command == "critic":
         from .critic_stage import pretrain_critic
         critic, info = pretrain_critic(ctx)
@@ -173,8 +174,6 @@ def _run(args: argparse.Namespace, cfg) -> int:
         from .reading import format_profile, reading_profile
         if args.episodes < 0 or args.steps < 1:
             raise ValueError("--episodes must be >= 0 and --steps >= 1")
-        if args.split not in ctx.dataset.splits:
-            raise ValueError(f"--split {args.split!r}: the data has {', '.join(ctx.dataset.splits)}")
         episodes = ctx.dataset.splits[args.split]
         episodes = episodes[:args.episodes] if args.episodes else episodes
         profile = reading_profile(ctx.load_navigator(args.checkpoint), ctx.vocab, ctx.dataset, episodes,
@@ -207,6 +206,18 @@ def _run(args: argparse.Namespace, cfg) -> int:
         if args.results_file:
             args.results_file.write_text(json.dumps(results))
     return 0
+
+
+def check_splits(args: argparse.Namespace, cfg, known: list[str]) -> None:
+    """Every split a command or the config names exists in the data (ValueError naming it, not a KeyError
+    halfway through a run)."""
+    c = cfg.common
+    named = [("--split", getattr(args, "split", None)), ("common.select_split", c.select_split)]
+    named += [("--splits", s) for s in getattr(args, "splits", None) or []]
+    named += [("common.curve_splits", s.strip()) for s in c.curve_splits.split(",") if s.strip()]
+    for source, split in named:
+        if split is not None and split not in known:
+            raise ValueError(f"{source} {split!r}: not a split of {c.data} (it has {', '.join(known)})")
 
 
 def export(path: Path, kind: str, out: Path) -> int:
