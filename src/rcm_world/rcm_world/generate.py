@@ -68,8 +68,9 @@ class WorldPreset:
 
 
 PRESETS = {
-    # world v3: 72 training paths per house (v2: 24); the houses, features and unseen splits are v2's
-    "default": WorldPreset("default", train_houses=24, unseen_houses=6, train_paths_per_house=72,
+    # world v4: 216 training paths per house, 15552 instructions, R2R's training-set size (14025); v3
+    # had 72, v2 24. The houses, features and unseen splits are v2's (README, "The procedural world")
+    "default": WorldPreset("default", train_houses=24, unseen_houses=6, train_paths_per_house=216,
                            val_seen_paths_per_house=4, unseen_paths_per_house=18),
     "tiny": WorldPreset("tiny", train_houses=3, unseen_houses=1, train_paths_per_house=6,
                         val_seen_paths_per_house=2, unseen_paths_per_house=4,
