@@ -18,6 +18,8 @@ from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
 
+REFUSAL_WAIT_S = 3.0  # how long a refused result waits for the navigator's own reason
+
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
@@ -73,6 +75,12 @@ def main(argv: list[str] | None = None) -> int:
         pub.publish(String(data=args.instruction))
         end = time.monotonic() + args.timeout
         while state["result"] is None and state["rejected"] is None and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        res = state["result"]
+        # the navigator's reason comes on another topic than the refused result: no order between them
+        end = time.monotonic() + REFUSAL_WAIT_S
+        while res is not None and res.status == "refused" and str(res.episode) not in state["refusals"] \
+                and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
     finally:
         node.destroy_node()
