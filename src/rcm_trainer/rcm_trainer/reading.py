@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from rcm_core.conventions import STOP
 from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.env import PanoramicEnv
 from rcm_core.geometry import wrap_angle
@@ -71,7 +72,7 @@ def decision_kinds(dataset: R2RDataset, episodes: list[Episode], max_steps: int)
         for i, st in enumerate(env.states):
             if st.done:
                 continue
-            if obs.teacher[i] == 0:
+            if obs.teacher[i] == STOP:
                 kind[i] = STOPS
                 continue
             c = env.candidates(st.episode.scan, st.node)
