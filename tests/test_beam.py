@@ -14,7 +14,7 @@ from conftest import small_config
 from rcm_core.beam_search import BeamConfig
 from rcm_core.dataset import R2RDataset
 from rcm_critic_node.scorer import TrajectoryScorer
-from rcm_interfaces_py.messages import EpisodeStart
+from rcm_interfaces_py.messages import REFUSE, REFUSE_UNKNOWN_WORDS, EpisodeStart
 from rcm_navigator_node.decider import WAIT_CRITIC, WAIT_EPISODE, BeamPlanner, Decider, Decision
 from rcm_sim_node.simulator import Simulator
 
@@ -103,6 +103,30 @@ def test_beam_mode_follows_its_plan_and_falls_back_to_greedy_when_the_map_is_wro
     assert 0 <= fallback.move.action <= len(obs.candidates)
     assert fallback.notice and "does not match the beam map" in fallback.notice
     assert ep.plan == []  # greedy from here on
+
+
+def test_a_refused_instruction_ends_its_episode_with_the_reason_the_move_carries(tiny_world: Path,
+                                                                                tiny_models: dict) -> None:
+    """The navigator's status line and the simulator's result travel on different topics, so the REFUSE
+    move's code carries the reason into the result."""
+    sim = Simulator(R2RDataset(tiny_world, ("val_unseen",)), "val_unseen")
+    decider = Decider(tiny_models["navigator"])
+    known = next(w for w in decider.vocab.words if w.isalpha() and len(w) > 2)
+    cases = [("向左转，走进厨房。", REFUSE, "it has no words the tokenizer reads"),
+             (f"zyzzyva quux blorf {known}", REFUSE_UNKNOWN_WORDS, "too few of its words are in the navigator's"),
+             (f"{known} {known} zyzzyva", None, None)]
+    for text, code, why in cases:
+        obs = sim.start_free(text)
+        notice = decider.announce(sim.announcement()).notice or ""
+        decision = decider.decide(obs)
+        if code is None:  # two of three words known: followed, the unknown one named
+            assert decision.move.action >= 0 and "'zyzzyva'" in notice
+            sim.finish("superseded")
+            continue
+        assert decision.move.action == code and notice.startswith(f"refusing episode {obs.episode} ")
+        assert sim.apply(decision.move) is None and sim.end_status() == "refused"
+        res = sim.finish("refused", sim.refusal_reason())
+        assert res.status == "refused" and why in res.reason and res.metrics["steps"] == 0.0
 
 
 def test_a_new_episode_supersedes_a_pending_search(tiny_world: Path, tiny_models: dict) -> None:

@@ -23,6 +23,7 @@ from rcm_interfaces_py.codecs import (
     encode_trajectory,
 )
 from rcm_interfaces_py.messages import (
+    REFUSALS,
     RESULT_METRICS,
     Candidate,
     CompletedTrajectory,
@@ -66,7 +67,8 @@ def test_observation_round_trip(obs: Observation) -> None:
         assert a.heading == pytest.approx(b.heading)
 
 
-@given(st.integers(0, 2**31 - 1), st.integers(0, 64), st.integers(0, 64))
+@given(st.integers(0, 2**31 - 1), st.integers(0, 64),
+       st.one_of(st.integers(0, 64), st.sampled_from(sorted(REFUSALS))))
 def test_move_round_trip(ep: int, step: int, action: int) -> None:
     assert decode_move(encode_move(MoveCommand(ep, step, action))) == MoveCommand(ep, step, action)
 
@@ -146,6 +148,8 @@ def test_malformed_moves_and_scores_rejected() -> None:
         decode_move(Int32MultiArray(data=[1, 2]))
     with pytest.raises(MessageError, match="action 999"):
         decode_move(Int32MultiArray(data=[1, 2, 999]))
+    with pytest.raises(MessageError, match="action -3"):
+        decode_move(Int32MultiArray(data=[1, 2, -3]))
     bad = encode_score(CriticScore(1, "x", 0.5))
     bad.data = array.array("d", [3.0])
     with pytest.raises(MessageError, match="in \\[0, 1\\]"):

@@ -201,7 +201,9 @@ def test_unreadable_instructions_are_refused_and_unknown_words_named(tiny_world:
 
         chinese = say("向左转，走进厨房，在冰箱旁边停下。")
         assert chinese.returncode == 1, chinese.stdout + chinese.stderr + _logs(stack)
-        assert "refusing episode 1 (free1): it has no words the tokenizer reads" in chinese.stderr, chinese.stderr
+        # the navigator's status line (with the counts) or, if it lost the race, the result's reason
+        assert "it has no words the tokenizer reads" in chinese.stderr, chinese.stderr
+        assert wait_for(lambda: "refusing episode 1 (free1): it has no words the tokenizer reads" in nav.output(), 10)
         ok = say("walk to the door and stop near the zyzzyva")
         assert ok.returncode == 0, ok.stderr + _logs(stack)
         assert "'zyzzyva'" in nav.output() and "not in the vocabulary" in nav.output()

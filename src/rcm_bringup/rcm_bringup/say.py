@@ -18,7 +18,7 @@ from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
 
-REFUSAL_WAIT_S = 3.0  # how long a refused result waits for the navigator's own reason
+REFUSAL_WAIT_S = 1.0  # how long a refused result waits for the navigator's status line (it names the words)
 
 
 def main(argv: list[str] | None = None) -> int:

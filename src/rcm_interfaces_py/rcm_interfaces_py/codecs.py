@@ -13,7 +13,8 @@ Observation (Float32MultiArray)
           candidate features (K*(D+128)); data_offset = 2 + 2K
 EpisodeStart (Int32MultiArray): dims episode, max_steps, free (size = 0/1), instr_id:, scan:, viewpoint:,
     instruction:; data = [episode, max_steps, free]
-MoveCommand (Int32MultiArray): data = [episode, step, action] (action REFUSE = -1: decline the episode)
+MoveCommand (Int32MultiArray): data = [episode, step, action] (REFUSE = -1 / REFUSE_UNKNOWN_WORDS = -2:
+  decline the episode)
 EpisodeResult (Float64MultiArray): dims episode, instr_id:, status:, reason:, trajectory:<vp,...>,
     metrics:<names> (size = n); data = metric values
 CompletedTrajectory (Float32MultiArray): dims episode, steps(T), feature(D+128), instr_id:,
@@ -36,7 +37,7 @@ from .messages import (
     MAX_ID_CHARS,
     MAX_INSTRUCTION_CHARS,
     MAX_STEPS,
-    REFUSE,
+    REFUSALS,
     RESULT_METRICS,
     Candidate,
     CompletedTrajectory,
@@ -215,8 +216,9 @@ def decode_move(msg: Int32MultiArray) -> MoveCommand:
     episode, step, action = data
     if episode < 0 or step < 0:
         raise MessageError(f"move: negative episode {episode} or step {step}")
-    if not (0 <= action <= MAX_CANDIDATES or action == REFUSE):
-        raise MessageError(f"move: action {action} outside 0..{MAX_CANDIDATES} (or {REFUSE}: refuse the episode)")
+    if not (0 <= action <= MAX_CANDIDATES or action in REFUSALS):
+        raise MessageError(f"move: action {action} outside 0..{MAX_CANDIDATES} (or {sorted(REFUSALS)}: refuse the "
+                           "episode)")
     return MoveCommand(episode, step, action)
 
 

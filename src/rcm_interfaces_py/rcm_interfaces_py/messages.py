@@ -1,7 +1,8 @@
 """The messages of the stack as plain Python types (no ROS), shared by the nodes and their tests.
 
-Move actions use the environment's convention: 0 = STOP, k >= 1 = the k-th candidate; REFUSE (-1)
-is the navigator declining the episode (an instruction it cannot read), which ends it as "refused".
+Move actions use the environment's convention: 0 = STOP, k >= 1 = the k-th candidate; REFUSE (-1) and
+REFUSE_UNKNOWN_WORDS (-2) are the navigator declining the episode (an instruction it cannot read),
+which ends it as "refused".
 Metric values that do not apply (free mode has no goal; a missing critic has no score) are NaN.
 """
 
@@ -17,7 +18,13 @@ MAX_STEPS = 64  # bound on decisions in one trajectory message
 MAX_ID_CHARS = 128
 MAX_INSTRUCTION_CHARS = 4096
 MAX_SCORE_BATCH = 64  # trajectories per scoring-service request
-REFUSE = -1  # move action: the navigator declines the episode (the simulator ends it as "refused")
+# move actions by which the navigator declines the episode (the simulator ends it as "refused"); the
+# code carries the reason so that the result names it (the navigator's status line, with the word
+# counts, comes on another topic, in no order with the result)
+REFUSE = -1  # the instruction has no words the tokenizer reads
+REFUSE_UNKNOWN_WORDS = -2  # too small a share of its words are in the navigator's vocabulary
+REFUSALS = {REFUSE: "it has no words the tokenizer reads",
+            REFUSE_UNKNOWN_WORDS: "too few of its words are in the navigator's vocabulary"}
 RESULT_METRICS = ("nav_error", "oracle_error", "success", "oracle_success", "path_length", "spl", "ndtw", "sdtw",
                   "cls", "steps", "critic_score")
 
@@ -92,7 +99,7 @@ class Observation:
 class MoveCommand:
     episode: int
     step: int  # the observation's step this answers
-    action: int  # 0 = STOP, k = candidate k (1-based), REFUSE = decline the episode
+    action: int  # 0 = STOP, k = candidate k (1-based), REFUSALS = decline the episode
 
 
 @dataclass

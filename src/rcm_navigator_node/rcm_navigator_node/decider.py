@@ -33,6 +33,7 @@ from rcm_core.rollout import observation_tensors
 from rcm_core.vocabulary import coverage
 from rcm_interfaces_py.messages import (
     REFUSE,
+    REFUSE_UNKNOWN_WORDS,
     EpisodeStart,
     MoveCommand,
     Observation,
@@ -126,6 +127,7 @@ class Decider:
         self.instruction: str | None = None  # its instruction, normalised
         self.key: str | None = None
         self.refusal: str | None = None  # why the live episode's instruction is refused, if it is
+        self.refusal_code = REFUSE  # the move that declines it: its code names the reason
         self.words: EncodedInstruction | None = None
         self.episode: _Episode | None = None
         self.held: Observation | None = None  # an observation of an episode not (yet) announced
@@ -147,6 +149,7 @@ class Decider:
         self._scoring = None
         cov = coverage(self.vocab, text)
         self.refusal = cov.refusal(self.min_known_share)
+        self.refusal_code = REFUSE if not cov.words else REFUSE_UNKNOWN_WORDS  # the reason, for the simulator
         if self.refusal is None:
             tokens, lengths = self.vocab.batch([text])
             self.words = self.model.encode(torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
@@ -177,7 +180,7 @@ class Decider:
             raise ValueError(f"observation of episode {obs.episode} names instruction key {obs.instruction_key}; the "
                              f"episode was announced with key {self.key}")
         if self.refusal is not None:
-            return Decision(MoveCommand(obs.episode, obs.step, REFUSE))
+            return Decision(MoveCommand(obs.episode, obs.step, self.refusal_code))
         ep = self.episode
         if ep is not None and ep.serial == obs.episode and ep.last_move is not None \
                 and obs.step == ep.last_move.step:

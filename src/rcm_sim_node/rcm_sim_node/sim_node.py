@@ -193,7 +193,7 @@ class SimNode(Node):
         self.show_pose()  # where it ended (a final move has no observation)
         traj = self.sim.trajectory()
         if status == "refused":
-            reason = reason or "the navigator refused the episode's instruction (see its status)"
+            reason = reason or self.sim.refusal_reason()
         if status in ("timeout", "refused") or len(traj.panoramas) == 0:
             self.publish_result(self.sim.finish(status, reason))
             return

@@ -20,7 +20,7 @@ from rcm_core.env import PanoramicEnv
 from rcm_core.geometry import direction
 from rcm_core.metrics import path_length, score_episode
 from rcm_interfaces_py.messages import (
-    REFUSE,
+    REFUSALS,
     RESULT_METRICS,
     Candidate,
     CompletedTrajectory,
@@ -78,7 +78,7 @@ class ActiveEpisode:
     panoramas: list[np.ndarray] = field(default_factory=list)
     actions: list[np.ndarray] = field(default_factory=list)
     stopped: bool = False
-    refused: bool = False
+    refusal: str | None = None  # why the navigator declined the episode, if it did
 
 
 class Simulator:
@@ -172,8 +172,8 @@ class Simulator:
             when = "stale" if cmd.step < st.steps else "future"
             raise MoveRejected(f"{when} move for step {cmd.step} of episode {a.serial}, which is at step {st.steps}")
         n = int(self._last_obs.cand_mask[0].sum()) - 1
-        if cmd.action == REFUSE:  # the navigator declines the episode: it ends where it stands
-            a.refused = True
+        if cmd.action in REFUSALS:  # the navigator declines the episode: it ends where it stands
+            a.refusal = REFUSALS[cmd.action]
             return None
         if not 0 <= cmd.action <= n:
             raise MoveRejected(f"action {cmd.action} out of range 0..{n} at step {st.steps} of episode {a.serial}")
@@ -241,8 +241,14 @@ class Simulator:
         self.active = None
         return res
 
+    def refusal_reason(self) -> str:
+        """A refused result's reason, named by the code of the navigator's REFUSE move."""
+        why = self.active.refusal if self.active is not None else None
+        return (f"the navigator refused the episode's instruction: {why or 'no reason given'} "
+                "(its status names the words)")
+
     def end_status(self) -> str:
-        if self.active is not None and self.active.refused:
+        if self.active is not None and self.active.refusal is not None:
             return "refused"
         return "stopped" if self.active is not None and self.active.stopped else "step_limit"
 
