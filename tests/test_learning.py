@@ -308,6 +308,7 @@ it = batches(ctx.dataset.splits['train'], 8, ctx.rng('sl'))  # each rank draws i
 fit(ctx, 'sl', nav, 1e-3, 4, 100, lambda _: (sl_loss(agent, ctx, next(it)), {}), None, 'spl')
 init = {}
 torch.save({'final': nav.state_dict(), 'init': init}, f'{sys.argv[2]}/rank{dist.get_rank()}.pt')
+dist.barrier()  # as rcm_train does: no rank tears gloo down while the other still finishes its last exchange
 dist.destroy_process_group()
 """
 

@@ -117,7 +117,10 @@ def main(argv: list[str] | None = None) -> int:
             return export(args.checkpoint, args.kind, args.out)
         cfg = _config(args)
         _init_distributed()
-        return _run(args, cfg)
+        rc = _run(args, cfg)
+        if dist.is_initialized():
+            dist.barrier()  # no rank tears gloo down while another still finishes its last exchange
+        return rc
     except (ValueError, DataError, CheckpointError, OSError) as e:
         print(f"rcm_train: {e}", file=sys.stderr)
         return 1
