@@ -455,6 +455,29 @@ def test_student_forcing_learns_the_teacher_action_at_the_states_it_reaches(tiny
     assert result.iterations == 6 and np.isfinite(losses).all()
 
 
+def test_mixed_feedback_is_teacher_plus_weighted_student_loss(tiny_world: Path, tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.supervised import sl_loss, train_supervised
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "model.dropout=0"))
+    agent = ctx.agent(ctx.new_navigator())
+    batch = ctx.dataset.splits["train"][:8]
+
+    def loss(feedback: str, weight: float = 0.5) -> float:  # with gradients: student forcing records its targets
+        return float(sl_loss(agent, ctx, batch, feedback, torch.Generator().manual_seed(3), weight).detach())
+
+    teacher, student = loss("teacher"), loss("sample")
+    assert teacher != pytest.approx(student)  # the sampled walk leaves the reference path
+    for w in (0.5, 2.0):
+        assert loss("mixed", w) == pytest.approx(teacher + w * student, rel=1e-4)
+    with pytest.raises(ValueError, match="supervised.feedback 'student'"):
+        loss("student")
+    ctx = Context.create(small_config(tiny_world, tmp_path / "mix", "supervised.feedback=mixed",
+                                      "supervised.iterations=4", "supervised.lr=1e-3"))
+    result = train_supervised(ctx, ctx.new_navigator(), "sl_mixed")
+    assert result.iterations == 4 and np.isfinite([r["loss"] for r in result.history if "loss" in r]).all()
+
+
 def test_roc_auc_is_the_share_of_correctly_ordered_pairs(tiny_world: Path, tiny_models: dict, tmp_path: Path) -> None:
     from rcm_trainer.context import Context
     from rcm_trainer.critic_check import critic_separation, roc_auc, roc_points

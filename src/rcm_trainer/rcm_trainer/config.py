@@ -87,8 +87,9 @@ class SupervisedConfig:
     patience: int = 6
     # teacher: follow the shortest path (teacher forcing, as RCM's warm start); sample: follow actions
     # sampled from the policy and learn the teacher's action at each state reached (student forcing,
-    # Speaker-Follower / R2R-EnvDrop)
+    # Speaker-Follower / R2R-EnvDrop); mixed: both on each batch, L_teacher + student_weight * L_sample
     feedback: str = "teacher"
+    student_weight: float = 0.5  # the student-forcing term's weight under feedback = mixed
 
 
 @dataclass

@@ -2,7 +2,9 @@
 
 a*_t is the teacher action (the next step of the shortest path from where the agent is; STOP at the
 goal). With `feedback = teacher` the agent follows a*_t (teacher forcing); with `sample` it follows
-actions sampled from its own policy and learns a*_t at the states it reaches (student forcing).
+actions sampled from its own policy and learns a*_t at the states it reaches (student forcing); with
+`mixed` each batch is walked both ways and L = L_teacher + student_weight * L_sample, so the agent
+also learns to recover from states off the reference path.
 """
 
 from __future__ import annotations
@@ -14,13 +16,15 @@ from rcm_core.rollout import NavigatorAgent
 
 from .context import Context, FitResult, batches, fit
 
-FEEDBACK = ("teacher", "sample")
+FEEDBACK = ("teacher", "sample", "mixed")
 
 
 def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback: str = "teacher",
-            generator: torch.Generator | None = None) -> torch.Tensor:
+            generator: torch.Generator | None = None, student_weight: float = 0.5) -> torch.Tensor:
     if feedback not in FEEDBACK:
         raise ValueError(f"supervised.feedback {feedback!r} is not one of {FEEDBACK}")
+    if feedback == "mixed":
+        return sl_loss(agent, ctx, batch, "teacher") + student_weight * sl_loss(agent, ctx, batch, "sample", generator)
     ro = agent.rollout(ctx.env, batch, feedback, generator=generator)
     mask = ro.active_mask().to(ctx.device)
     return (torch.stack(ro.target_nll) * mask).sum() / mask.sum()
@@ -45,5 +49,6 @@ def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Epi
     it = batches(data, ctx.cfg.common.batch_size, ctx.rng(stage))
     gen = torch.Generator().manual_seed(ctx.cfg.common.seed)
     return fit(ctx, stage, model, cfg.lr, cfg.iterations, cfg.patience,
-               lambda _: (sl_loss(agent, ctx, next(it), cfg.feedback, gen), {}), lambda: selection_score(ctx, model),
+               lambda _: (sl_loss(agent, ctx, next(it), cfg.feedback, gen, cfg.student_weight), {}),
+               lambda: selection_score(ctx, model),
                "spl")
