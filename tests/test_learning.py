@@ -503,6 +503,23 @@ def test_roc_auc_is_the_share_of_correctly_ordered_pairs(tiny_world: Path, tiny_
     assert np.isnan(check["auc_contrast"]) or 0.0 <= check["auc_contrast"] <= 1.0
 
 
+def test_sil_selection_compares_the_critics_pick_with_greedy(tiny_world: Path, tiny_models: dict,
+                                                             tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.critic_check import sil_selection
+
+    ctx = Context.create(small_config(tiny_world, tmp_path))
+    nav, critic = ctx.load_navigator(tiny_models["navigator"]), ctx.load_critic(tiny_models["critic"])
+    sel = sil_selection(ctx, nav, critic, "val_unseen", samples=6)
+    summary, _ = ctx.evaluate_navigator(nav, "val_unseen")
+    assert sel["sr_greedy"] == pytest.approx(summary["success"])  # the policy's own greedy walk
+    assert sel["episodes"] == len(ctx.dataset.splits["val_unseen"])
+    assert sel["sr_oracle"] >= max(sel["sr_critic_pick"], sel["sr_sample"])  # any of the samples succeeds
+    assert 0.0 <= sel["sr_critic_pick"] <= 1.0 and 0.0 <= sel["sr_sample"] <= 1.0
+    one = sil_selection(ctx, nav, critic, "val_unseen", samples=1)
+    assert one["sr_critic_pick"] == one["sr_sample"] == one["sr_oracle"] and one["instructions_with_both"] == 0
+
+
 def test_an_unknown_split_is_one_line_naming_it_before_anything_runs(tiny_world: Path, tiny_models: dict,
                                                                       tmp_path: Path,
                                                                       capsys: pytest.CaptureFixture) -> None:

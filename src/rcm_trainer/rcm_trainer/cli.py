@@ -82,7 +82,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="train")
     p.add_argument("--episodes", type=int, default=512, help="the split's first N episodes (0 = all)")
     p.add_argument("--steps", type=int, default=6)
-    p = add("critic-check", "ROC AUC of the critic's R_intr: a navigator's successful vs failed trajectories")
+    p = add("critic-check", "ROC AUC of the critic's R_intr: a navigator's successful vs failed trajectories, "
+                            "and whether SIL's pick of sil.samples beats greedy")
     p.add_argument("--checkpoint", type=Path, required=True, help="the navigator whose trajectories are scored")
     p.add_argument("--critic", type=Path, required=True)
     p.add_argument("--split", default="val_unseen")
@@ -185,8 +186,9 @@ def _run(args: argparse.Namespace, cfg) -> int:
         print(format_profile(profile))
         print(json.dumps(profile))
     elif args.command == "critic-check":
-        from .critic_check import critic_separation
-        check = critic_separation(ctx, ctx.load_navigator(args.checkpoint), ctx.load_critic(args.critic), args.split)
+        from .critic_check import critic_separation, sil_selection
+        navigator, critic = ctx.load_navigator(args.checkpoint), ctx.load_critic(args.critic)
+        check = critic_separation(ctx, navigator, critic, args.split)
         print(f"{args.split}: ROC AUC of R_intr {check['auc']:.3f} ({check['successes']} successes of "
               f"{check['episodes']}; mean R_intr {check['mean_r_success']:.3f} success, "
               f"{check['mean_r_failure']:.3f} failure); against the house's other trajectories "
@@ -194,7 +196,12 @@ def _run(args: argparse.Namespace, cfg) -> int:
         if args.plot:
             from .plots import critic_roc
             critic_roc(check, args.plot)
-        print(json.dumps({k: v for k, v in check.items() if k not in ("scores", "success", "results")}))
+        sil = sil_selection(ctx, navigator, critic, args.split, ctx.cfg.sil.samples, ctx.cfg.common.seed)
+        print(f"{args.split}: SR greedy {100 * sil['sr_greedy']:.1f} %, one sample {100 * sil['sr_sample']:.1f} %, "
+              f"the sample of {sil['samples']} with the best R_intr (SIL's pick) {100 * sil['sr_critic_pick']:.1f} %, "
+              f"any of them {100 * sil['sr_oracle']:.1f} %; within-instruction AUC {sil['auc_within']:.3f}")
+        print(json.dumps({**{k: v for k, v in check.items() if k not in ("scores", "success", "results")},
+                          "sil_selection": sil}))
     elif args.command == "evaluate":
         model = ctx.load_navigator(args.checkpoint)
         if args.mode == "beam":

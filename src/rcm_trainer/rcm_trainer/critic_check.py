@@ -10,6 +10,11 @@ others whatever the path. `auc_contrast` removes that: the score is the per-word
 the instruction under the trajectory walked minus its mean under up to `ALTERNATIVES` other
 trajectories of the same house (the navigator's, for the instructions of other paths). It is a diagnostic, not
 the reward RL uses.
+
+`sil_selection` asks what Self-Supervised Imitation needs: of the `samples` trajectories sampled per
+instruction, does the one with the best R_intr (the one SIL keeps) succeed more often than the
+greedy trajectory the policy already walks? There the instruction is the same for every candidate,
+so only the path decides the ranking. It reads the goals, so it is a diagnostic only.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from rcm_core.critic import MatchingCritic, length_normalised
 from rcm_core.model import Navigator
 
 from .context import Context
-from .critic_stage import token_batch
+from .critic_stage import critic_scores, token_batch
 
 ALTERNATIVES = 4  # other trajectories of the same house each instruction is also scored under
 
@@ -97,3 +102,33 @@ def _scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tensor, ..
     critic.train(was)
     contrast = (own - alt / ALTERNATIVES) / lengths.to(own.device).clamp(min=1)
     return length_normalised(own, lengths).cpu(), contrast.cpu().numpy()
+
+
+@torch.no_grad()
+def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, split: str, samples: int = 10,
+                  seed: int = 0) -> dict:
+    """SR on `split` of the greedy trajectory, of one sampled trajectory, of the sample with the best
+    R_intr (SIL's pick), and of the best sample (an oracle: any of them succeeds); and the mean over
+    instructions with both outcomes among their samples of the within-instruction ROC AUC of R_intr."""
+    episodes = ctx.dataset.splits[split]
+    agent = ctx.agent(navigator)
+    was = navigator.training
+    navigator.eval()  # as SIL explores: sampling from the policy itself, without dropout
+    gen = torch.Generator().manual_seed(seed)
+    greedy, ok, score = [], [], []
+    per_batch = max(1, EVAL_CHUNK // samples)
+    for i in range(0, len(episodes), per_batch):
+        chunk = episodes[i:i + per_batch]
+        greedy.append(agent.rollout(ctx.env, chunk, "greedy").final_distance <= SUCCESS_DISTANCE)
+        repeated = [e for e in chunk for _ in range(samples)]
+        ro = agent.rollout(ctx.env, repeated, "sample", generator=gen, record_critic=True)
+        score.append(critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in repeated]).float()
+                     .cpu().numpy().reshape(len(chunk), samples))
+        ok.append((ro.final_distance <= SUCCESS_DISTANCE).reshape(len(chunk), samples))
+    navigator.train(was)
+    g, ok, score = np.concatenate(greedy), np.concatenate(ok), np.concatenate(score)
+    pick = ok[np.arange(len(ok)), score.argmax(1)]
+    mixed = [roc_auc(score[i], ok[i]) for i in range(len(ok)) if 0 < ok[i].sum() < samples]
+    return {"split": split, "episodes": len(ok), "samples": samples, "sr_greedy": float(g.mean()),
+            "sr_sample": float(ok.mean()), "sr_critic_pick": float(pick.mean()), "sr_oracle": float(ok.any(1).mean()),
+            "instructions_with_both": len(mixed), "auc_within": float(np.mean(mixed)) if mixed else float("nan")}
