@@ -40,6 +40,7 @@ supervised:
   lr: 0.0005
   patience: 6
   feedback: teacher
+  student_weight: 0.5
 rl:
   iterations: 200
   lr: 0.0001
