@@ -236,3 +236,17 @@ def test_cli_rejects_bad_dimension_cleanly(tmp_path: Path) -> None:
     run = subprocess.run([sys.executable, "-m", "rcm_world.generate", "--preset", "tiny", "--out",
                           str(tmp_path), "--feature-dim", "0"], capture_output=True, text=True)
     assert run.returncode == 2 and "Traceback" not in run.stderr and "--feature-dim 0" in run.stderr
+
+
+def test_cli_sets_the_training_paths_per_house(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    bad = subprocess.run([sys.executable, "-m", "rcm_world.generate", "--preset", "tiny", "--out", str(tmp_path / "x"),
+                          "--train-paths-per-house", "0"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "--train-paths-per-house 0" in bad.stderr
+    run = subprocess.run([sys.executable, "-m", "rcm_world.generate", "--preset", "tiny", "--out", str(tmp_path / "w"),
+                          "--train-paths-per-house", "9", "--quiet"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    train = json.loads((tmp_path / "w" / "R2R_train.json").read_text())
+    houses = PRESETS["tiny"].train_houses
+    assert len(train) == 9 * houses  # one R2R item (path) per sampled path; the preset draws 6

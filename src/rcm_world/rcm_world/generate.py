@@ -67,6 +67,7 @@ class WorldPreset:
     max_length: float = 20.0
 
 
+MAX_TRAIN_PATHS_PER_HOUSE = 4096  # bounds the CLI override (432 per house writes 31104 instructions in 47 s)
 PRESETS = {
     # world v4: 216 training paths per house, 15552 instructions, R2R's training-set size (14025); v3
     # had 72, v2 24. The houses, features and unseen splits are v2's (README, "The procedural world")
@@ -273,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True, help="output data directory")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--feature-dim", type=int, default=None, help="override the preset's D (e.g. 2048)")
+    ap.add_argument("--train-paths-per-house", type=int, default=None,
+                    help="override the preset's training paths per house (216 in default; val_seen is redrawn)")
     ap.add_argument("--format", choices=("tsv", "hdf5"), default="tsv")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -282,6 +285,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"rcm_world: --feature-dim {args.feature_dim} is outside 1..16384", file=sys.stderr)
             return 2
         preset = replace(preset, render=replace(preset.render, feature_dim=args.feature_dim))
+    if args.train_paths_per_house is not None:
+        if not 1 <= args.train_paths_per_house <= MAX_TRAIN_PATHS_PER_HOUSE:
+            print(f"rcm_world: --train-paths-per-house {args.train_paths_per_house} is outside "
+                  f"1..{MAX_TRAIN_PATHS_PER_HOUSE}", file=sys.stderr)
+            return 2
+        preset = replace(preset, train_paths_per_house=args.train_paths_per_house)
     try:
         generate(args.out, preset, args.seed, args.format, verbose=not args.quiet)
     except (OSError, DataError, ValueError) as e:
