@@ -26,7 +26,8 @@ from rcm_core.critic import MatchingCritic, length_normalised
 from rcm_core.model import Navigator
 
 from .context import Context
-from .critic_stage import critic_scores, token_batch
+from .critic_stage import token_batch
+from .sil import sampled_and_scored
 
 ALTERNATIVES = 4  # other trajectories of the same house each instruction is also scored under
 
@@ -110,25 +111,20 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
     """SR on `split` of the greedy trajectory, of one sampled trajectory, of the sample with the best
     R_intr (SIL's pick), and of the best sample (an oracle: any of them succeeds); and the mean over
     instructions with both outcomes among their samples of the within-instruction ROC AUC of R_intr."""
+    greedy, _ = ctx.evaluate_navigator(navigator, split)
     episodes = ctx.dataset.splits[split]
-    agent = ctx.agent(navigator)
     was = navigator.training
     navigator.eval()  # as SIL explores: sampling from the policy itself, without dropout
     gen = torch.Generator().manual_seed(seed)
-    greedy, ok, score = [], [], []
-    per_batch = max(1, EVAL_CHUNK // samples)
-    for i in range(0, len(episodes), per_batch):
-        chunk = episodes[i:i + per_batch]
-        greedy.append(agent.rollout(ctx.env, chunk, "greedy").final_distance <= SUCCESS_DISTANCE)
-        repeated = [e for e in chunk for _ in range(samples)]
-        ro = agent.rollout(ctx.env, repeated, "sample", generator=gen, record_critic=True)
-        score.append(critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in repeated]).float()
-                     .cpu().numpy().reshape(len(chunk), samples))
-        ok.append((ro.final_distance <= SUCCESS_DISTANCE).reshape(len(chunk), samples))
+    per_batch = max(1, EVAL_CHUNK // samples) * samples
+    ok, score = [], []
+    for _, ro, scores in sampled_and_scored(ctx, ctx.agent(navigator), critic, episodes, samples, gen, per_batch):
+        ok.append(ro.final_distance <= SUCCESS_DISTANCE)
+        score.append(scores.astype(float))
     navigator.train(was)
-    g, ok, score = np.concatenate(greedy), np.concatenate(ok), np.concatenate(score)
+    ok, score = np.concatenate(ok).reshape(-1, samples), np.concatenate(score).reshape(-1, samples)
     pick = ok[np.arange(len(ok)), score.argmax(1)]
     mixed = [roc_auc(score[i], ok[i]) for i in range(len(ok)) if 0 < ok[i].sum() < samples]
-    return {"split": split, "episodes": len(ok), "samples": samples, "sr_greedy": float(g.mean()),
+    return {"split": split, "episodes": len(ok), "samples": samples, "sr_greedy": float(greedy["success"]),
             "sr_sample": float(ok.mean()), "sr_critic_pick": float(pick.mean()), "sr_oracle": float(ok.any(1).mean()),
             "instructions_with_both": len(mixed), "auc_within": float(np.mean(mixed)) if mixed else float("nan")}

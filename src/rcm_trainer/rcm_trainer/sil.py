@@ -13,6 +13,7 @@ explored split would read its goals.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +21,7 @@ import torch
 from rcm_core.critic import MatchingCritic
 from rcm_core.dataset import Episode
 from rcm_core.model import Navigator
-from rcm_core.rollout import NavigatorAgent
+from rcm_core.rollout import NavigatorAgent, Rollout
 
 from .context import Context, FitResult, batches, fit
 from .critic_stage import critic_scores
@@ -38,6 +39,18 @@ def goal_free(e: Episode) -> Episode:
     return Episode(e.instr_id, e.path_id, e.scan, (e.start,), e.heading, e.instruction)
 
 
+def sampled_and_scored(ctx: Context, agent: NavigatorAgent, critic: MatchingCritic, episodes: list[Episode],
+                       samples: int, generator: torch.Generator, per_batch: int
+                       ) -> Iterator[tuple[list[Episode], Rollout, np.ndarray]]:
+    """SIL's exploration walk: each episode `samples` times in a row, sampled from the policy in chunks
+    of `per_batch` episodes (a multiple of `samples`): (chunk, its rollout, R_intr of each trajectory)."""
+    repeated = [e for e in episodes for _ in range(samples)]
+    for i in range(0, len(repeated), per_batch):
+        chunk = repeated[i:i + per_batch]
+        ro = agent.rollout(ctx.env, chunk, "sample", generator=generator, record_critic=True)
+        yield chunk, ro, critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in chunk]).cpu().numpy()
+
+
 @torch.no_grad()
 def explore(ctx: Context, model: Navigator, critic: MatchingCritic, episodes: list[Episode], samples: int,
             seed: int) -> dict[str, BufferEntry]:
@@ -47,11 +60,7 @@ def explore(ctx: Context, model: Navigator, critic: MatchingCritic, episodes: li
     model.eval()  # sampling from the policy itself, without dropout noise
     buffer: dict[str, BufferEntry] = {}
     per_batch = max(1, ctx.cfg.common.batch_size // samples) * samples
-    repeated = [e for e in free for _ in range(samples)]
-    for i in range(0, len(repeated), per_batch):
-        chunk = repeated[i:i + per_batch]
-        ro = agent.rollout(ctx.env, chunk, "sample", generator=gen, record_critic=True)
-        scores = critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in chunk]).cpu().numpy()
+    for chunk, ro, scores in sampled_and_scored(ctx, agent, critic, free, samples, gen, per_batch):
         for e, acts, s in zip(chunk, ro.action_sequences(), scores):
             if e.instr_id not in buffer or s > buffer[e.instr_id].score:
                 buffer[e.instr_id] = BufferEntry(e, tuple(acts), float(s))
