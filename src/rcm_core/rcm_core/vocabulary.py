@@ -27,6 +27,9 @@ def tokenize(text: str) -> list[str]:
     return _TOKEN.findall(text.lower())
 
 
+NO_READABLE_WORDS = "it has no words the tokenizer reads"  # a refusal reason (also in the REFUSE move)
+
+
 class Vocabulary:
     def __init__(self, words: Iterable[str]) -> None:
         words = list(words)
@@ -91,7 +94,7 @@ class Coverage:
         if self.share >= min_share and self.words:
             return None
         if not self.words:
-            return "it has no words the tokenizer reads (letters a-z and digits)"
+            return f"{NO_READABLE_WORDS} (letters a-z and digits)"
         return (f"only {self.known} of its {self.words} words are in the vocabulary ({100 * self.share:.0f} % < "
                 f"min_known_share {100 * min_share:.0f} %)")
 

@@ -12,6 +12,7 @@ import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
+from rcm_core.vocabulary import NO_READABLE_WORDS
 
 MAX_CANDIDATES = 64
 MAX_STEPS = 64  # bound on decisions in one trajectory message
@@ -23,7 +24,7 @@ MAX_SCORE_BATCH = 64  # trajectories per scoring-service request
 # counts, comes on another topic, in no order with the result)
 REFUSE = -1  # the instruction has no words the tokenizer reads
 REFUSE_UNKNOWN_WORDS = -2  # too small a share of its words are in the navigator's vocabulary
-REFUSALS = {REFUSE: "it has no words the tokenizer reads",
+REFUSALS = {REFUSE: NO_READABLE_WORDS,
             REFUSE_UNKNOWN_WORDS: "too few of its words are in the navigator's vocabulary"}
 RESULT_METRICS = ("nav_error", "oracle_error", "success", "oracle_success", "path_length", "spl", "ndtw", "sdtw",
                   "cls", "steps", "critic_score")
