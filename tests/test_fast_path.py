@@ -144,6 +144,27 @@ def test_dropout_keeps_half_scales_by_two_and_passes_the_mask_back() -> None:
     assert torch.equal(Dropout(0.0).train()(x), x)
 
 
+def test_orientation_dropout_switch_spares_the_orientation_features_only(tiny_world: Path, tmp_path: Path) -> None:
+    """`model.drop_orientation=false`: in training, dropout zeroes image-feature entries of views and
+    candidates but never their 128 orientation entries; by default both are dropped; in eval, nothing."""
+    from rcm_trainer.context import Context
+
+    for switch, orientation_dropped in (("model.drop_orientation=false", False), ("model.drop_orientation=true", True)):
+        ctx = Context.create(small_config(tiny_world, tmp_path, "common.precision=fp32", switch))
+        nav = ctx.new_navigator().train()
+        d = nav.cfg.feature_dim
+        x = torch.ones(8, 36, nav.cfg.input_dim)
+        torch.manual_seed(0)
+        y = nav.drop_views(x)
+        assert y.shape == x.shape
+        image, orientation = y[..., :d], y[..., d:]
+        assert 0.4 < (image == 0).float().mean().item() < 0.6
+        assert ((orientation == 0).float().mean().item() > 0.4) == orientation_dropped
+        if not orientation_dropped:
+            assert torch.equal(orientation, x[..., d:])
+        assert torch.equal(nav.eval().drop_views(x), x)
+
+
 def test_precision_names() -> None:
     assert resolve_precision("fp32", "cpu") == "fp32"
     assert resolve_precision("bf16", "cpu") == "bf16"

@@ -54,6 +54,9 @@ class NavigatorConfig:
     # > 0: [h_t, c_text, c_vis] pass a tanh layer of this width before W_c (a deviation: the paper's
     # action query is linear in the three contexts); 0 = as published
     action_hidden: int = 0
+    # False: dropout reaches only the image features of views and candidates, not their orientation
+    # (R2R-EnvDrop keeps the angle features whole); True = as before, the whole D + 128 is dropped
+    drop_orientation: bool = True
 
     @property
     def input_dim(self) -> int:
@@ -342,6 +345,14 @@ class Navigator(nn.Module):
         self.w_u = nn.Linear(d, cfg.action_dim, bias=False)
         self.drop = Dropout(cfg.dropout)
 
+    def drop_views(self, x: torch.Tensor) -> torch.Tensor:
+        """Dropout on views or candidates [..., D+128]: all of it, or with `drop_orientation=False` the
+        image features only."""
+        if self.cfg.drop_orientation or not self.training:
+            return self.drop(x)
+        d = self.cfg.feature_dim
+        return torch.cat([self.drop(x[..., :d]), x[..., d:]], -1)
+
     def encode(self, tokens: torch.Tensor, lengths: torch.Tensor) -> EncodedInstruction:
         words, mask = self.encoder(tokens, lengths)
         return EncodedInstruction(words, mask, self.text_attention.w_x(words))  # keys once per instruction
@@ -371,7 +382,7 @@ class Navigator(nn.Module):
         b, t, views, d = panoramas.shape
         dtype = compute_dtype(panoramas)
         # cast once (the views feed two key projections and two weighted sums), then drop out
-        pano = self.drop(panoramas.to(dtype))
+        pano = self.drop_views(panoramas.to(dtype))
         state = state if state is not None else self.init_state(b, panoramas.device)
         h_start = state[0]
         read = None
@@ -394,6 +405,6 @@ class Navigator(nn.Module):
         if self.w_m is not None:
             contexts = torch.tanh(self.w_m(self.drop(contexts)))
         query = self.w_c(self.drop(contexts))  # [B, T, A]
-        keys = self.w_u(self.drop(candidates.to(dtype)))  # [B, T, K, A]
+        keys = self.w_u(self.drop_views(candidates.to(dtype)))  # [B, T, K, A]
         logits = torch.matmul(keys, query.unsqueeze(3).to(keys.dtype)).squeeze(3).float()
         return logits.masked_fill(~cand_mask, float("-inf")), state

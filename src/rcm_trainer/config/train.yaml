@@ -25,6 +25,7 @@ model:
   dropout: 0.5
   text_feedback: false
   action_hidden: 0
+  drop_orientation: true
 critic:
   iterations: 2000
   lr: 0.0001

@@ -56,6 +56,7 @@ class ModelConfig:
     # the trajectory LSTM also reads the previous textual context (a deviation; rcm_core.model)
     text_feedback: bool = False
     action_hidden: int = 0  # > 0: a tanh layer before W_c (a deviation; rcm_core.model)
+    drop_orientation: bool = True  # False: dropout spares the views' orientation features (rcm_core.model)
 
 
 @dataclass
