@@ -501,6 +501,33 @@ def test_roc_auc_is_the_share_of_correctly_ordered_pairs(tiny_world: Path, tiny_
     assert check["successes"] == sum(check["success"])
     assert np.isnan(check["auc"]) or 0.0 <= check["auc"] <= 1.0
     assert np.isnan(check["auc_contrast"]) or 0.0 <= check["auc_contrast"] <= 1.0
+    failures = check["episodes"] - check["successes"]
+    assert failures > 0 and 0.0 <= check["reference_wins"] <= 1.0 and check["reference_gap"] >= 0.0
+
+
+def test_reference_wins_is_one_half_for_a_critic_blind_to_the_path(tiny_world: Path, tiny_models: dict,
+                                                                    tmp_path: Path) -> None:
+    """A critic whose trajectory encoding is zeros whatever the path scores the reference path and the
+    failed one alike: no win and a zero gap; the trained critic's scores differ between them."""
+    from rcm_trainer.context import Context
+    from rcm_trainer.critic_check import critic_separation
+
+    ctx = Context.create(small_config(tiny_world, tmp_path))
+    nav = ctx.load_navigator(tiny_models["navigator"])
+    blind = ctx.load_critic(tiny_models["critic"])
+    hidden = blind.cfg.trajectory_hidden
+
+    def encode_nothing(panoramas, actions, steps):
+        b, t = panoramas.shape[:2]
+        mask = torch.arange(t)[None, :] < steps[:, None]
+        return torch.zeros(b, t, hidden), mask, (torch.zeros(b, hidden), torch.zeros(b, hidden))
+
+    blind.encode = encode_nothing
+    check = critic_separation(ctx, nav, blind, "val_unseen")
+    assert check["successes"] < check["episodes"]
+    assert check["reference_wins"] == 0.0 and check["reference_gap"] < 1e-5
+    trained = critic_separation(ctx, nav, ctx.load_critic(tiny_models["critic"]), "val_unseen")
+    assert trained["reference_gap"] > 1e-3
 
 
 def test_sil_selection_compares_the_critics_pick_with_greedy(tiny_world: Path, tiny_models: dict,

@@ -192,7 +192,8 @@ def _run(args: argparse.Namespace, cfg) -> int:
         print(f"{args.split}: ROC AUC of R_intr {check['auc']:.3f} ({check['successes']} successes of "
               f"{check['episodes']}; mean R_intr {check['mean_r_success']:.3f} success, "
               f"{check['mean_r_failure']:.3f} failure); against the house's other trajectories "
-              f"{check['auc_contrast']:.3f}")
+              f"{check['auc_contrast']:.3f}; on failures the reference path out-scores the failed one in "
+              f"{100 * check['reference_wins']:.1f} % (mean gap {check['reference_gap']:.3f} nats per word)")
         if args.plot:
             from .plots import critic_roc
             critic_roc(check, args.plot)

@@ -11,6 +11,11 @@ the instruction under the trajectory walked minus its mean under up to `ALTERNAT
 trajectories of the same house (the navigator's, for the instructions of other paths). It is a diagnostic, not
 the reward RL uses.
 
+`reference_wins`: on the episodes the navigator failed, the share where the critic finds the
+instruction more likely under the reference path than under the navigator's failed trajectory (a
+critic that reads the path should be near 1; one that ignores it, near 0.5), and the mean absolute
+gap between the two in nats per word. The same instruction is scored twice, so only the path decides.
+
 `sil_selection` asks what Self-Supervised Imitation needs: of the `samples` trajectories sampled per
 instruction, does the one with the best R_intr (the one SIL keeps) succeed more often than the
 greedy trajectory the policy already walks? There the instruction is the same for every candidate,
@@ -65,19 +70,26 @@ def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic
     agent = ctx.agent(navigator)
     was = navigator.training
     navigator.eval()
-    scores, contrast, success, results = [], [], [], []
+    scores, contrast, success, results, reference = [], [], [], [], []
     for i in range(0, len(episodes), EVAL_CHUNK):
         chunk = episodes[i:i + EVAL_CHUNK]
         ro = agent.rollout(ctx.env, chunk, "greedy", record_critic=True)
         r_intr, against_others = _scores(ctx, critic, ro.critic_inputs(), chunk)
+        ref_intr, _ = _scores(ctx, critic, agent.rollout(ctx.env, chunk, "teacher", record_critic=True).critic_inputs(),
+                              chunk)
         scores.append(r_intr)
         contrast.append(against_others)
+        reference.append(ref_intr)
         success.append(ro.final_distance <= SUCCESS_DISTANCE)
         results += ro.results
     navigator.train(was)
     r = torch.cat(scores).numpy()
     ok = np.concatenate(success)
+    # per-word log-likelihood gap, reference path minus the failed trajectory, on the failures
+    gap = (np.log(torch.cat(reference).numpy()) - np.log(r))[~ok]
     return {"split": split, "auc": roc_auc(r, ok), "auc_contrast": roc_auc(np.concatenate(contrast), ok),
+            "reference_wins": float((gap > 0).mean()) if len(gap) else float("nan"),
+            "reference_gap": float(np.abs(gap).mean()) if len(gap) else float("nan"),
             "episodes": len(r), "successes": int(ok.sum()),
             "mean_r_success": float(r[ok].mean()) if ok.any() else float("nan"),
             "mean_r_failure": float(r[~ok].mean()) if (~ok).any() else float("nan"),

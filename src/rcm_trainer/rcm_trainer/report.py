@@ -130,6 +130,8 @@ def write_tables(seeds: list[dict], out: Path, commands: list[str]) -> dict:
                                    ("ROC AUC of R_intr (val_unseen)", "critic_check", "auc", "{:.3f}"),
                                    ("ROC AUC against the house's other trajectories", "critic_check", "auc_contrast",
                                     "{:.3f}"),
+                                   ("failures: the reference path out-scores the failed trajectory", "critic_check",
+                                    "reference_wins", "{:.3f}"),
                                    ("mean R_intr, successes", "critic_check", "mean_r_success", "{:.3f}"),
                                    ("mean R_intr, failures", "critic_check", "mean_r_failure", "{:.3f}")):
         values = [s.get("stages", {}).get(stage, {}).get(key) for s in seeds]
