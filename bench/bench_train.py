@@ -73,7 +73,7 @@ def bench(data: Path, out: Path, iterations: int, precision: str, batch: int) ->
     nav, critic = ctx.new_navigator(), ctx.new_critic()
     critic.eval()
     agent = ctx.agent(nav)
-    opt = ctx.optimizer(nav, 1e-4)
+    opt = ctx.optimizer(nav, 1e-4, ctx.cfg.supervised.weight_decay)
     it = batches(ctx.dataset.splits["train"], batch, ctx.rng("bench"))
     gen = torch.Generator().manual_seed(0)
 

@@ -336,7 +336,7 @@ def test_data_parallel_two_cpu_processes_train_and_agree(tiny_world: Path, tmp_p
 def test_small_config_helper_keeps_paper_defaults_elsewhere() -> None:
     cfg = load_config()
     assert (cfg.model.hidden, cfg.model.embedding_dim, cfg.model.dropout) == (512, 300, 0.5)
-    assert (cfg.rl.gamma, cfg.rl.delta, cfg.sil.samples, cfg.common.weight_decay) == (0.95, 2.0, 10, 5e-4)
+    assert (cfg.rl.gamma, cfg.rl.delta, cfg.sil.samples, cfg.critic.weight_decay) == (0.95, 2.0, 10, 5e-4)
     assert replace(cfg.rl, lr=1e-5).lr == 1e-5
 
 
@@ -566,3 +566,34 @@ def test_an_unknown_split_is_one_line_naming_it_before_anything_runs(tiny_world:
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and "'nope'" in err and "val_unseen" in err, (argv, err)
     assert not (tmp_path / "x.pt").exists() and not (tmp_path / "s.pt").exists()
+
+
+def test_each_stage_passes_its_own_weight_decay_to_adam(tiny_world: Path, tiny_models: dict, tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """critic, supervised, rl and sil each build Adam with the weight decay of their own config section."""
+    from rcm_trainer.context import Context
+    from rcm_trainer.critic_stage import pretrain_critic
+    from rcm_trainer.reinforce import train_rl
+    from rcm_trainer.sil import train_sil
+    from rcm_trainer.supervised import train_supervised
+
+    seen: list[float] = []
+    build = Context.optimizer
+
+    def record(self, model, lr, weight_decay=0.0):
+        seen.append(weight_decay)
+        opt = build(self, model, lr, weight_decay)
+        assert opt.param_groups[0]["weight_decay"] == weight_decay
+        return opt
+
+    monkeypatch.setattr(Context, "optimizer", record)
+    ctx = Context.create(small_config(tiny_world, tmp_path, "critic.iterations=1", "critic.weight_decay=0.1",
+                                      "supervised.iterations=1", "supervised.weight_decay=0.2",
+                                      "rl.iterations=1", "rl.weight_decay=0.3", "sil.iterations=1",
+                                      "sil.weight_decay=0.4", "sil.explore_limit=4", "sil.samples=2"))
+    critic, _ = pretrain_critic(ctx)
+    nav = ctx.load_navigator(tiny_models["navigator"])
+    train_supervised(ctx, nav, "sl_wd")
+    train_rl(ctx, nav, critic, "rl_wd")
+    train_sil(ctx, nav, critic, "sil_wd", "train")
+    assert seen == [0.1, 0.2, 0.3, 0.4]

@@ -10,7 +10,6 @@ common:
   max_steps: 10
   min_word_count: 5
   glove: ''
-  weight_decay: 0.0005
   eval_every: 50
   select_split: val_unseen
   curve_splits: val_seen
@@ -32,6 +31,7 @@ critic:
   patience: 4
   contrast_weight: 0.0
   negatives: 1
+  weight_decay: 0.0005
 augment:
   enabled: true
   paths_per_house: 24
@@ -42,6 +42,7 @@ supervised:
   patience: 6
   feedback: teacher
   student_weight: 0.5
+  weight_decay: 0.0005
 rl:
   iterations: 200
   lr: 0.0001
@@ -55,6 +56,7 @@ rl:
   sl_weight: 0.0
   entropy_weight: 0.0
   patience: 4
+  weight_decay: 0.0005
 sil:
   iterations: 60
   lr: 0.0001
@@ -62,6 +64,7 @@ sil:
   explore_split: train
   explore_limit: 384
   patience: 4
+  weight_decay: 0.0005
 inference:
   beam_size: 5
   speaker_weight: 0.95

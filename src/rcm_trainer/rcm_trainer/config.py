@@ -35,7 +35,6 @@ class CommonConfig:
     max_steps: int = DEFAULT_MAX_STEPS
     min_word_count: int = 5
     glove: str = ""  # optional GloVe text file for the navigator's word embedding
-    weight_decay: float = 5e-4  # L2, Adam
     eval_every: int = 50
     select_split: str = "val_unseen"  # early stopping / model selection split
     curve_splits: str = "val_seen"  # also evaluated at each evaluation, for the learning curves only (comma list)
@@ -68,6 +67,7 @@ class CriticStageConfig:
     # > 0: also train the reference path to out-score near-miss paths (critic_stage; a deviation)
     contrast_weight: float = 0.0
     negatives: int = 1  # near-miss paths per instruction when contrast_weight > 0
+    weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
 
 
 @dataclass
@@ -91,6 +91,7 @@ class SupervisedConfig:
     # Speaker-Follower / R2R-EnvDrop); mixed: both on each batch, L_teacher + student_weight * L_sample
     feedback: str = "teacher"
     student_weight: float = 0.5  # the student-forcing term's weight under feedback = mixed
+    weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
 
 
 @dataclass
@@ -109,6 +110,7 @@ class RLConfig:
     sl_weight: float = 0.0  # mix in the supervised loss (0 = pure REINFORCE as published)
     entropy_weight: float = 0.0
     patience: int = 4
+    weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
 
 
 @dataclass
@@ -119,6 +121,7 @@ class SILConfig:
     explore_split: str = "train"  # "train" = SIL (train); val_unseen / test = SIL (unseen)
     explore_limit: int = 384  # instructions explored (0 = all of the split)
     patience: int = 4
+    weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
 
 
 @dataclass

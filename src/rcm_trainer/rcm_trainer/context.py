@@ -123,11 +123,11 @@ class Context:
         if self.is_main:
             save_checkpoint(path, kind, model, model.cfg, self.vocab, extra)
 
-    def optimizer(self, model: torch.nn.Module, lr: float) -> torch.optim.Optimizer:
-        # Adam with L2 weight decay 5e-4 (the paper's optimiser); the fused kernel computes the same
-        # update in one pass over each parameter (4x faster than the default loop on CPU)
+    def optimizer(self, model: torch.nn.Module, lr: float, weight_decay: float = 0.0) -> torch.optim.Optimizer:
+        # Adam with an L2 term (the paper's optimiser; each stage's config gives its weight decay); the
+        # fused kernel computes the same update in one pass over each parameter (4x faster on CPU)
         return torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=lr,
-                                weight_decay=self.cfg.common.weight_decay, fused=True)
+                                weight_decay=weight_decay, fused=True)
 
     # --------------------------------------------------------- evaluation
     def evaluate_navigator(self, model: Navigator, split: str | None, mode: str = "greedy",
@@ -190,12 +190,12 @@ class FitResult:
 
 def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations: int, patience: int,
         step_loss: Callable[[int], tuple[torch.Tensor, dict]], score: Callable[[], dict] | None,
-        score_key: str, higher_is_better: bool = True, clip: float = 40.0) -> FitResult:
+        score_key: str, higher_is_better: bool = True, clip: float = 40.0, weight_decay: float = 0.0) -> FitResult:
     """Generic loop: Adam steps on `step_loss(it)`, evaluation every `eval_every` iterations with
     early stopping on `score()[score_key]`, best weights restored at the end. The loop state is saved
     at every evaluation (`<out>/<stage>.state.pt`) and resumed from when present."""
     c = ctx.cfg.common
-    opt = ctx.optimizer(model, lr)
+    opt = ctx.optimizer(model, lr, weight_decay)
     broadcast_parameters(model, ctx.world_size)
     state_path = ctx.out / f"{stage}.state.pt"
     start, best, best_it, bad, history = 0, -math.inf if higher_is_better else math.inf, 0, 0, []

@@ -135,7 +135,8 @@ def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | 
 
     val = ctx.dataset.splits["val_seen"]
     result = fit(ctx, stage, critic, cfg.lr, cfg.iterations, cfg.patience, step,
-                 lambda: critic_perplexity(ctx, critic, val), "perplexity", higher_is_better=False)
+                 lambda: critic_perplexity(ctx, critic, val), "perplexity", higher_is_better=False,
+                 weight_decay=cfg.weight_decay)
     for p in critic.parameters():
         p.requires_grad_(False)  # frozen from here on
     critic.eval()

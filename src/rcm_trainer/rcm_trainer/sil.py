@@ -91,5 +91,5 @@ def train_sil(ctx: Context, model: Navigator, critic: MatchingCritic, stage: str
     unseen = split != "train"
     result = fit(ctx, stage, model, cfg.lr, cfg.iterations, cfg.patience,
                  lambda _: (sil_loss(agent, ctx, next(it)), {}),
-                 None if unseen else (lambda: selection_score(ctx, model)), "spl")
+                 None if unseen else (lambda: selection_score(ctx, model)), "spl", weight_decay=cfg.weight_decay)
     return result, info

@@ -51,4 +51,4 @@ def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Epi
     return fit(ctx, stage, model, cfg.lr, cfg.iterations, cfg.patience,
                lambda _: (sl_loss(agent, ctx, next(it), cfg.feedback, gen, cfg.student_weight), {}),
                lambda: selection_score(ctx, model),
-               "spl")
+               "spl", weight_decay=cfg.weight_decay)
