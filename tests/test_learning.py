@@ -187,6 +187,16 @@ def test_checkpoint_round_trip_and_refusals(tmp_path: Path) -> None:
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="junk.pt"):
         load_model(tmp_path / "junk.pt", "navigator", Navigator, NavigatorConfig)
+    # a checkpoint from a newer version (a config field this one lacks) or with a field missing
+    blob = torch.load(path, weights_only=True)
+    blob["config"]["future_switch"] = True
+    torch.save(blob, tmp_path / "newer.pt")
+    with pytest.raises(CheckpointError, match=r"newer.pt: .*\(future_switch\): it was written by a newer version"):
+        load_model(tmp_path / "newer.pt", "navigator", Navigator, NavigatorConfig)
+    del blob["config"]["future_switch"], blob["config"]["vocab_size"]
+    torch.save(blob, tmp_path / "partial.pt")
+    with pytest.raises(CheckpointError, match="partial.pt: its model config does not fit"):
+        load_model(tmp_path / "partial.pt", "navigator", Navigator, NavigatorConfig)
 
 
 def test_config_overrides_and_errors(tmp_path: Path) -> None:

@@ -7,7 +7,7 @@ with a message that names the file and the mismatch.
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +60,15 @@ def read_checkpoint(path: Path, kind: str, feature_dim: int | None = None,
 def load_model(path: Path, kind: str, factory: Any, config_cls: Any, feature_dim: int | None = None,
                vocab: Vocabulary | None = None) -> tuple[torch.nn.Module, Vocabulary, dict]:
     blob = read_checkpoint(path, kind, feature_dim, vocab)
-    cfg = config_cls(**blob["config"])
+    config = blob["config"] if isinstance(blob.get("config"), dict) else {}
+    unknown = sorted(set(config) - {f.name for f in fields(config_cls)})
+    if unknown:
+        raise CheckpointError(f"{path}: its model config has fields this version does not know "
+                              f"({', '.join(map(str, unknown))}): it was written by a newer version")
+    try:
+        cfg = config_cls(**config)
+    except TypeError as e:
+        raise CheckpointError(f"{path}: its model config does not fit this version ({e})") from None
     model = factory(cfg)
     try:
         model.load_state_dict(blob["state_dict"])
