@@ -22,6 +22,7 @@ from pathlib import Path
 
 import torch
 from rcm_core.checkpoint import read_checkpoint
+from rcm_core.model import native_bf16
 from rcm_trainer.context import Context, batches
 from rcm_trainer.critic_stage import critic_scores
 from rcm_trainer.reinforce import advantages, reinforce_loss
@@ -124,9 +125,11 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("bench/out/train.json"))
     ap.add_argument("--iterations", type=int, default=10)
     ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--precisions", nargs="+", default=["fp32", "bf16"])
+    ap.add_argument("--precisions", nargs="+", help="default: fp32, and bf16 where the CPU runs it natively")
     ap.add_argument("--skip-2048", action="store_true", help="only the default world's D")
     args = ap.parse_args()
+    if not args.precisions:
+        args.precisions = ["fp32", "bf16"] if native_bf16("cpu") else ["fp32"]
     torch.set_num_threads(2)
     rates = matmul_rates()
     report = {"machine": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 from conftest import small_config
-from rcm_core.model import Dropout, resolve_precision
+from rcm_core.model import Dropout, native_bf16, resolve_precision
 from rcm_core.rollout import NavigatorAgent
 from reference_navigator import ReferenceNavigator, reference_teacher_loss
 
@@ -65,6 +65,11 @@ def test_fp32_loss_gradients_and_adam_step_match_the_reference(tiny_world: Path,
     assert (step_fast - step_slow).abs().max() <= 2e-4 + 1e-7
 
 
+# bf16 runs where the hardware has it natively; elsewhere test_precision_names checks that it is refused
+needs_bf16 = pytest.mark.skipif(not native_bf16("cpu"), reason="this CPU has no AMX / AVX512-BF16")
+
+
+@needs_bf16
 def test_bf16_loss_and_gradient_stay_close_to_the_reference(tiny_world: Path, tmp_path: Path) -> None:
     ctx, nav, ref, eps = _pair(tiny_world, tmp_path)
     fast = _fast_loss(ctx, nav, eps, "bf16")
@@ -167,12 +172,18 @@ def test_orientation_dropout_switch_spares_the_orientation_features_only(tiny_wo
 
 def test_precision_names() -> None:
     assert resolve_precision("fp32", "cpu") == "fp32"
-    assert resolve_precision("bf16", "cpu") == "bf16"
-    assert resolve_precision("auto", "cpu") in ("fp32", "bf16")
+    if native_bf16("cpu"):
+        assert resolve_precision("bf16", "cpu") == "bf16"
+        assert resolve_precision("auto", "cpu") == "bf16"
+    else:  # oneDNN has no bf16 LSTM here: refused up front, not a failure mid-run
+        with pytest.raises(ValueError, match="precision bf16: device cpu has no native bf16"):
+            resolve_precision("bf16", "cpu")
+        assert resolve_precision("auto", "cpu") == "fp32"
     with pytest.raises(ValueError, match="precision"):
         resolve_precision("fp8", "cpu")
 
 
+@needs_bf16
 def test_short_supervised_run_reaches_the_same_validation_metrics_in_bf16(tiny_world: Path, tmp_path: Path) -> None:
     """The same seed trained in fp32 and in bf16: validation SR and SPL within 10 points (the tiny world's
     val_unseen has 30 episodes, so one episode is 3.3 points; a run's seed spread is larger)."""

@@ -81,18 +81,27 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
-def resolve_precision(name: str, device: torch.device | str) -> str:
-    """`auto` -> bf16 where the hardware runs bf16 matmuls natively (CUDA with bf16 support, a CPU
-    with AMX or AVX512-BF16), else fp32; `fp32` and `bf16` as given."""
-    if name != "auto":
-        autocast(device, name)  # validates the name
-        return name
+def native_bf16(device: torch.device | str) -> bool:
+    """Whether the hardware runs bf16 matmuls natively: CUDA with bf16 support, a CPU with AMX or
+    AVX512-BF16."""
     device = torch.device(device)
     if device.type == "cuda":
-        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
-    native = any(getattr(torch.cpu, probe, lambda: False)() for probe in
-                 ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
-    return "bf16" if native else "fp32"
+        return torch.cuda.is_bf16_supported()
+    return any(getattr(torch.cpu, probe, lambda: False)() for probe in
+               ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+
+
+def resolve_precision(name: str, device: torch.device | str) -> str:
+    """`auto` -> bf16 where the hardware runs bf16 natively (`native_bf16`), else fp32; `fp32` as
+    given; `bf16` as given where it is native, else ValueError (one line): oneDNN has no bf16 LSTM
+    on a CPU without those units, so the instruction LSTM would fail mid-run."""
+    if name != "auto":
+        autocast(device, name)  # validates the name
+        if name == "bf16" and not native_bf16(device):
+            raise ValueError(f"precision bf16: device {torch.device(device)} has no native bf16 "
+                             "(a CPU needs AMX or AVX512-BF16); use fp32 or auto")
+        return name
+    return "bf16" if native_bf16(device) else "fp32"
 
 
 def autocast(device: torch.device | str, precision: str):
