@@ -515,7 +515,7 @@ def test_roc_auc_is_the_share_of_correctly_ordered_pairs(tiny_world: Path, tiny_
     assert failures > 0 and 0.0 <= check["reference_wins"] <= 1.0 and check["reference_gap"] >= 0.0
 
 
-def test_reference_wins_is_one_half_for_a_critic_blind_to_the_path(tiny_world: Path, tiny_models: dict,
+def test_reference_wins_and_gap_are_zero_for_a_critic_blind_to_the_path(tiny_world: Path, tiny_models: dict,
                                                                     tmp_path: Path) -> None:
     """A critic whose trajectory encoding is zeros whatever the path scores the reference path and the
     failed one alike: no win and a zero gap; the trained critic's scores differ between them."""
