@@ -305,7 +305,11 @@ class SimNode(Node):
             ready = not missing
             if ready and self.ready_since is None:
                 self.ready_since = now  # the graph is complete here; give the others a moment to match too
-            settle = 1.0 if self.sim.served == 0 else 0.0
+            # The graph shows the observers' subscriptions before the navigator's cmd_move publisher has
+            # matched them: a recorder once lost the first 4 episodes' moves, matched 1.2 s after the
+            # graph was complete (an idle CI run). Observers get 3 s; the root fix is observers that
+            # report their own matches.
+            settle = (3.0 if int(self.p["observers"]) else 1.0) if self.sim.served == 0 else 0.0
             if (ready and now - self.ready_since >= settle) or now > self.deadline:
                 if not ready:
                     self.status(f"starting episode {self.sim.served + 1} after {self.p['wait_for_navigator_s']} s "
