@@ -13,8 +13,9 @@ the reward RL uses.
 
 `reference_wins`: on the episodes the navigator failed, the share where the critic finds the
 instruction more likely under the reference path than under the navigator's failed trajectory (a
-critic that reads the path should be near 1; one that ignores it, near 0.5), and the mean absolute
-gap between the two in nats per word. The same instruction is scored twice, so only the path decides.
+critic that reads the path should be near 1; one that ignores it, near 0.5; exact ties count as no
+win), and the mean absolute gap between the two in nats per word. The same instruction is scored
+twice, so only the path decides.
 
 `sil_selection` asks what Self-Supervised Imitation needs: of the `samples` trajectories sampled per
 instruction, does the one with the best R_intr (the one SIL keeps) succeed more often than the
@@ -74,19 +75,17 @@ def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic
     for i in range(0, len(episodes), EVAL_CHUNK):
         chunk = episodes[i:i + EVAL_CHUNK]
         ro = agent.rollout(ctx.env, chunk, "greedy", record_critic=True)
-        r_intr, against_others = _scores(ctx, critic, ro.critic_inputs(), chunk)
-        ref_intr, _ = _scores(ctx, critic, agent.rollout(ctx.env, chunk, "teacher", record_critic=True).critic_inputs(),
-                              chunk)
+        walked = agent.rollout(ctx.env, chunk, "teacher", record_critic=True)  # the reference paths
+        r_intr, against_others, reference_gap = _scores(ctx, critic, ro.critic_inputs(), walked.critic_inputs(), chunk)
         scores.append(r_intr)
         contrast.append(against_others)
-        reference.append(ref_intr)
+        reference.append(reference_gap)
         success.append(ro.final_distance <= SUCCESS_DISTANCE)
         results += ro.results
     navigator.train(was)
     r = torch.cat(scores).numpy()
     ok = np.concatenate(success)
-    # per-word log-likelihood gap, reference path minus the failed trajectory, on the failures
-    gap = (np.log(torch.cat(reference).numpy()) - np.log(r))[~ok]
+    gap = np.concatenate(reference)[~ok]  # on the failures
     return {"split": split, "auc": roc_auc(r, ok), "auc_contrast": roc_auc(np.concatenate(contrast), ok),
             "reference_wins": float((gap > 0).mean()) if len(gap) else float("nan"),
             "reference_gap": float(np.abs(gap).mean()) if len(gap) else float("nan"),
@@ -96,25 +95,28 @@ def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic
             "scores": r.tolist(), "success": ok.tolist(), "results": results}
 
 
-def _scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tensor, ...], chunk: list
-            ) -> tuple[torch.Tensor, np.ndarray]:
-    """Per episode, from one pass over its own trajectory: R_intr, and the mean log p(w | tau) minus its
-    mean over up to ALTERNATIVES other trajectories of the chunk in the same house, of other paths
-    (0 where there is none)."""
+def _scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tensor, ...],
+            reference: tuple[torch.Tensor, ...], chunk: list) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+    """Per episode, from one pass over its own trajectory (`inputs`): R_intr; the mean log p(w | tau)
+    minus its mean over up to ALTERNATIVES other trajectories of the chunk in the same house, of other
+    paths (0 where there is none); and the mean log p(w | tau) under the reference path (`reference`)
+    minus that under the trajectory walked."""
     panoramas, actions, steps = inputs
     tokens, lengths = token_batch(ctx, [e.instruction for e in chunk])
     was = critic.training
     critic.eval()
     with ctx.autocast():
         own = critic.instruction_log_prob(panoramas, actions, steps, tokens, lengths).float()
+        ref = critic.instruction_log_prob(*reference, tokens, lengths).float()
         others = [[j for j, f in enumerate(chunk) if f.scan == e.scan and f.path_id != e.path_id] for e in chunk]
         alt = torch.zeros_like(own)
         for k in range(ALTERNATIVES):
             pick = torch.tensor([o[(i + k * 7) % len(o)] if o else i for i, o in enumerate(others)])
             alt += critic.instruction_log_prob(panoramas[pick], actions[pick], steps[pick], tokens, lengths).float()
     critic.train(was)
-    contrast = (own - alt / ALTERNATIVES) / lengths.to(own.device).clamp(min=1)
-    return length_normalised(own, lengths).cpu(), contrast.cpu().numpy()
+    per_word = lengths.to(own.device).clamp(min=1)
+    contrast = (own - alt / ALTERNATIVES) / per_word
+    return length_normalised(own, lengths).cpu(), contrast.cpu().numpy(), ((ref - own) / per_word).cpu().numpy()
 
 
 @torch.no_grad()
