@@ -13,11 +13,13 @@ from rcm_interfaces_py.codecs import (
     MessageError,
     decode_move,
     decode_observation,
+    decode_observer_report,
     decode_result,
     decode_score,
     decode_trajectory,
     encode_move,
     encode_observation,
+    encode_observer_report,
     encode_result,
     encode_score,
     encode_trajectory,
@@ -32,7 +34,9 @@ from rcm_interfaces_py.messages import (
     InstructionError,
     MoveCommand,
     Observation,
+    ObserverReport,
     normalize_instruction,
+    unmatched,
 )
 from rcm_interfaces_py.topics import TOPICS, qos
 from std_msgs.msg import Float32MultiArray, Int32MultiArray
@@ -154,6 +158,29 @@ def test_malformed_moves_and_scores_rejected() -> None:
     bad.data = array.array("d", [3.0])
     with pytest.raises(MessageError, match="in \\[0, 1\\]"):
         decode_score(bad)
+
+
+def test_observer_report_round_trip_refusals_and_what_is_unmatched() -> None:
+    report = ObserverReport("/rcm_recorder@4711", {"observation": 1, "cmd_move": 0, "/diagnostics": 3})
+    back = decode_observer_report(encode_observer_report(report))
+    assert back == report
+    # what the simulator waits for: fewer matched publishers than it sees; unrecorded topics are skipped
+    assert unmatched(back, {"observation": 1, "cmd_move": 1, "trajectory": 1}) == ["cmd_move (0 of 1)"]
+    assert unmatched(back, {"observation": 1, "cmd_move": 0}) == []
+    unknown = encode_observer_report(report)
+    unknown.layout.dim[1].label = "secrets"
+    with pytest.raises(MessageError, match="unknown topic or label 'secrets'"):
+        decode_observer_report(unknown)
+    huge = encode_observer_report(report)
+    huge.layout.dim[1].size = 10**6
+    with pytest.raises(MessageError, match="exceeds the bound"):
+        decode_observer_report(huge)
+    mismatch = encode_observer_report(report)
+    mismatch.data = array.array("i", [1, 1, 3])
+    with pytest.raises(MessageError, match="does not repeat"):
+        decode_observer_report(mismatch)
+    with pytest.raises(MessageError, match="missing layout label 'observer:'"):
+        decode_observer_report(Int32MultiArray())
 
 
 def test_encoder_refuses_bad_fields() -> None:

@@ -76,6 +76,42 @@ rclpy.spin(n)
 """
 
 
+# An observer that reports on observer_ready (as rcm_record does) but says for its first seconds that
+# its cmd_move subscription has matched no publisher yet (until 8 s after the graph shows the simulator
+# and the navigator), as a recorder whose match is late would.
+SLOW_OBSERVER = """
+import sys, time, rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float32MultiArray, Int32MultiArray, MultiArrayDimension
+rclpy.init()
+n = rclpy.create_node('slow_observer')
+latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+pub = n.create_publisher(Int32MultiArray, 'observer_ready', latched)
+first = []
+n.create_subscription(Float32MultiArray, 'observation', lambda m: first or first.append(time.time()), 10)
+n.create_subscription(Int32MultiArray, 'cmd_move', lambda m: None, 10)
+def report(moves):
+    dims = [MultiArrayDimension(label='observer:slow@1'), MultiArrayDimension(label='observation', size=1),
+            MultiArrayDimension(label='cmd_move', size=moves)]
+    msg = Int32MultiArray(data=[1, moves])
+    msg.layout.dim = dims
+    pub.publish(msg)
+report(0)
+end = time.monotonic() + 120
+while (n.count_publishers('observation') == 0 or n.count_publishers('cmd_move') == 0) and time.monotonic() < end:
+    rclpy.spin_once(n, timeout_sec=0.05)
+end = time.monotonic() + float(sys.argv[1])  # from when the graph is complete: longer than any settle
+while time.monotonic() < end:
+    rclpy.spin_once(n, timeout_sec=0.05)
+report(1)
+confirmed = time.time()
+end = time.monotonic() + 60
+while not first and time.monotonic() < end:
+    rclpy.spin_once(n, timeout_sec=0.05)
+print(confirmed, first[0] if first else 'none')
+"""
+
+
 def _logs(stack: Stack) -> str:
     return "\n".join(f"--- {name}\n{p.output()[-2000:]}" for name, p in stack.procs.items())
 
@@ -238,3 +274,30 @@ def test_an_observer_that_goes_away_does_not_stall_later_episodes(tiny_world: Pa
         stack.stop_all()
     assert len(_episodes(results)) == n
     assert "without" not in sim.output(), sim.output()
+
+
+def test_the_first_episode_waits_for_a_reporting_observer_to_match_the_moves(
+        tiny_world: Path, tiny_models: dict, tmp_path: Path, domain_id: int) -> None:
+    results = tmp_path / "r.jsonl"
+    stack = Stack(domain_id, tmp_path / "logs")
+    diag = DiagnosticsListener(domain_id).__enter__()
+    observer = None
+    try:
+        stack.start("navigator", {"checkpoint": str(tiny_models["navigator"])})
+        assert diag.wait_ready(["rcm_navigator"], 60), _logs(stack)
+        observer = subprocess.Popen([sys.executable, "-c", SLOW_OBSERVER, "8"], env=ros_env(domain_id),
+                                    stdout=subprocess.PIPE, text=True)
+        sim = stack.start("sim", {"data_dir": str(tiny_world), "split": "val_unseen", "num_episodes": 1,
+                                  "critic_timeout_s": 0.1, "observers": 1, "wait_for_navigator_s": 40.0,
+                                  "exit_when_done": True, "results_file": str(results)})
+        assert stack.wait("sim", 120) == 0, _logs(stack)
+        out, _ = observer.communicate(timeout=60)
+    finally:
+        diag.__exit__(None, None, None)
+        if observer is not None:
+            observer.kill()
+        stack.stop_all()
+    confirmed, first_observation = out.split()
+    # the episode waited for the report of the match, not the graph and a settle of 1 s
+    assert float(first_observation) > float(confirmed), (out, _logs(stack))
+    assert len(_episodes(results)) == 1 and "without" not in sim.output(), sim.output()

@@ -64,6 +64,9 @@ def test_dataset_mode_parity_recorder_and_replay(tiny_world: Path, tiny_models: 
     for topic in ("episode", "episode_result", "trajectory"):
         assert counts[topic] == published[topic] == n, (topic, counts, published, logs)
     assert counts["critic_score"] == n, (counts, logs)
+    # the recorder reported its matches: one report has the simulator's and the navigator's publishers
+    reports = observer_reports(run["bag"])
+    assert any(all(r.matched[t] >= 1 for t in ("observation", "cmd_move", "trajectory")) for r in reports), reports
     meta = (run["bag"] / "metadata.yaml").read_text()
     assert "version: 9" in meta and "mcap" in meta and "transient_local" in meta.lower().replace("durability: 1", "")
     assert [r["instr_id"] for r in read_results(run["bag"])] == [e["instr_id"] for e in eps]
@@ -81,6 +84,18 @@ def test_dataset_mode_parity_recorder_and_replay(tiny_world: Path, tiny_models: 
     assert int(out.strip()) == counts["observation"], (out, counts, rep.stdout, rep.stderr)
     assert (tmp_path / "summary" / "episode.png").stat().st_size > 1000
     assert "| 1 |" in (tmp_path / "summary" / "summary.md").read_text()
+
+
+def observer_reports(bag: Path) -> list:
+    """The recorder's observer_ready reports in a bag, decoded by the simulator's decoder."""
+    from rcm_interfaces_py.codecs import decode_observer_report
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        return [decode_observer_report(store.deserialize_cdr(raw, conn.msgtype))
+                for conn, _, raw in reader.messages() if conn.topic.lstrip("/") == "observer_ready"]
 
 
 def check_visualisation(bag: Path, data: Path, results: list[dict]) -> None:

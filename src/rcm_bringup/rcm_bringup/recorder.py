@@ -5,6 +5,10 @@ publishers offer (latched topics as transient_local), so `ros2 bag play` recreat
 faithfully. Subscriptions keep all messages (KEEP_ALL) so bursts are not overwritten. SIGINT or
 SIGTERM closes the bag complete and readable. Episode boundaries are the `episode_result` messages
 (and observations with step 0); `rcm_replay --summary` lists them.
+
+On `observer_ready` (latched) the recorder reports how many publishers each subscription has matched,
+from DDS matched events, whenever that changes: the graph lists a subscription before every publisher
+has matched it, and a simulator waiting for observers starts only once they have (topics.py).
 """
 
 from __future__ import annotations
@@ -18,9 +22,12 @@ from datetime import datetime
 from pathlib import Path
 
 import rclpy
+from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rcm_interfaces_py.codecs import encode_observer_report
+from rcm_interfaces_py.messages import ObserverReport
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
@@ -45,6 +52,10 @@ class Recorder(Node):
         store = get_typestore(Stores.ROS2_JAZZY)
         self.counts: dict[str, int] = {}
         self.connections = {}
+        # created before the subscriptions: a simulator that sees them sees this observer's reports too
+        self.pub_ready = self.create_publisher(T.msg_class(T.OBSERVER_READY), T.OBSERVER_READY,
+                                               T.qos(T.OBSERVER_READY))
+        self.report = ObserverReport(f"{self.get_fully_qualified_name()}@{os.getpid()}", {})
         for name, spec in T.TOPICS.items():
             topic = self.resolve_topic_name(name)
             self.connections[name] = self.writer.add_connection(topic, spec.type_name, typestore=store,
@@ -52,15 +63,23 @@ class Recorder(Node):
             profile = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL if spec.latched
                                  else DurabilityPolicy.VOLATILE)
+            self.report.matched[name] = 0
             self.create_subscription(T.msg_class(name), name, lambda raw, n=name: self.on_message(n, raw), profile,
-                                     raw=True)
+                                     raw=True, event_callbacks=SubscriptionEventCallbacks(
+                                         matched=lambda info, n=name: self.on_matched(n, info)))
             self.counts[name] = 0
+        self.pub_ready.publish(encode_observer_report(self.report))
         self.output = output
         self.get_logger().info(f"recording {len(T.TOPICS)} topics to {output}")
 
     def on_message(self, name: str, raw: bytes) -> None:
         self.writer.write(self.connections[name], time.time_ns(), raw)
         self.counts[name] += 1
+
+    def on_matched(self, name: str, info: QoSSubscriptionMatchedInfo) -> None:
+        if self.report.matched[name] != info.current_count:
+            self.report.matched[name] = info.current_count
+            self.pub_ready.publish(encode_observer_report(self.report))
 
     def close(self) -> None:
         self.writer.close()

@@ -21,6 +21,8 @@ CompletedTrajectory (Float32MultiArray): dims episode, steps(T), feature(D+128),
     instruction:, viewpoints:; data = panoramas (T*36*F), actions (T*F)
 CriticScore (Float64MultiArray): dims episode, instr_id:; data = [score] (NaN: the critic declined, e.g.
     an instruction it cannot read)
+ObserverReport (Int32MultiArray): dims observer:<id>, then one per recorded topic (label = topic name,
+    size = publishers matched); data = the same counts
 """
 
 from __future__ import annotations
@@ -46,7 +48,11 @@ from .messages import (
     EpisodeStart,
     MoveCommand,
     Observation,
+    ObserverReport,
 )
+from .topics import TOPICS
+
+MAX_MATCHED = 10_000  # publishers one observer can report on a topic
 
 UINT32_MAX = 2**32 - 1
 
@@ -298,3 +304,25 @@ def decode_score(msg: Float64MultiArray) -> CriticScore:
     if len(data) != 1 or not (0.0 <= data[0] <= 1.0 or math.isnan(data[0])):
         raise MessageError(f"score: expected one value in [0, 1] (NaN: declined), got {data[:3]}")
     return CriticScore(episode, dims.text("instr_id"), float(data[0]))
+
+
+# ------------------------------------------------------------------ observer report
+def encode_observer_report(report: ObserverReport) -> Int32MultiArray:
+    msg = Int32MultiArray()
+    names = list(report.matched)
+    msg.layout.dim = [_dim("observer:" + _text(report.observer, "observer"))] + \
+        [_dim(n, report.matched[n]) for n in names]
+    msg.data = array.array("i", [int(report.matched[n]) for n in names])
+    return msg
+
+
+def decode_observer_report(msg: Int32MultiArray) -> ObserverReport:
+    dims = _Dims(msg, "observer report")
+    observer = dims.text("observer")
+    unknown = sorted(set(dims.texts) - {"observer"}) + sorted(set(dims.numbers) - set(TOPICS))
+    if unknown:
+        raise MessageError(f"observer report: unknown topic or label {unknown[0]!r}")
+    matched = {name: dims.number(name, MAX_MATCHED)[0] for name in dims.numbers}
+    if list(msg.data) != list(matched.values()):
+        raise MessageError("observer report: data does not repeat the matched counts of the dims")
+    return ObserverReport(observer, matched)

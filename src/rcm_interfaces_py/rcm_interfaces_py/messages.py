@@ -130,3 +130,16 @@ class CriticScore:
     episode: int
     instr_id: str
     score: float  # R_intr in [0, 1]; NaN when the critic declines to score
+
+
+@dataclass
+class ObserverReport:
+    observer: str  # who reports (node name @ pid: a restarted recorder is a new observer)
+    matched: dict[str, int]  # topic -> publishers its subscription has matched
+
+
+def unmatched(report: ObserverReport, publishers: dict[str, int]) -> list[str]:
+    """The topics on which the observer has matched fewer publishers than `publishers` (topic -> the
+    count the caller sees in the graph), as "topic (k of n)"; topics it does not record are skipped."""
+    return [f"{t} ({report.matched[t]} of {n})" for t, n in publishers.items()
+            if t in report.matched and report.matched[t] < n]

@@ -19,6 +19,11 @@
   (nav_msgs/Path: the dataset episode's reference; empty in free mode) and map_markers
   (visualization_msgs/MarkerArray: the house's graph, room labels, the goal), all in frame `map`
   (visualization.py); the paths and markers latched (depth 1), so a display that opens late shows them.
+- observer_ready (std_msgs/Int32MultiArray, codecs.py): a recorder's report of how many publishers
+  each of its subscriptions has matched (from DDS matched events), latched depth 1 per observer. The
+  graph shows a subscription before every publisher has matched it; the simulator starts the first
+  episode only when each reporting observer has matched every publisher it sees on the volatile
+  topics (CONFIRMED_TOPICS), so no early message is lost to the bag.
 - /diagnostics (diagnostic_msgs/DiagnosticArray): each node's health at 1 Hz, the ROS convention's
   absolute topic (diagnostics.py).
 """
@@ -39,6 +44,7 @@ POSE = "pose"
 PATH = "path"
 REFERENCE_PATH = "reference_path"
 MARKERS = "map_markers"
+OBSERVER_READY = "observer_ready"
 DIAGNOSTICS = "/diagnostics"
 SCORE_SERVICE = "score_trajectory"
 
@@ -64,8 +70,11 @@ TOPICS: dict[str, TopicSpec] = {
     PATH: TopicSpec(PATH, "nav_msgs/msg/Path", True, 1),
     REFERENCE_PATH: TopicSpec(REFERENCE_PATH, "nav_msgs/msg/Path", True, 1),
     MARKERS: TopicSpec(MARKERS, "visualization_msgs/msg/MarkerArray", True, 1),
+    OBSERVER_READY: TopicSpec(OBSERVER_READY, "std_msgs/msg/Int32MultiArray", True, 1),
     DIAGNOSTICS: TopicSpec(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", False, 10),
 }
+# volatile topics whose early messages a late-matching observer would lose: what observer_ready confirms
+CONFIRMED_TOPICS = (OBSERVATION, MOVE, TRAJECTORY, STATUS, POSE)
 # the message packages a type name may come from (a bag's type names are input: nothing else is imported)
 MESSAGE_PACKAGES = ("std_msgs", "geometry_msgs", "nav_msgs", "visualization_msgs", "diagnostic_msgs")
 

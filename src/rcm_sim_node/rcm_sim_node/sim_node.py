@@ -25,6 +25,7 @@ from rcm_core.errors import DataError
 from rcm_interfaces_py.codecs import (
     MessageError,
     decode_move,
+    decode_observer_report,
     decode_score,
     encode_episode,
     encode_observation,
@@ -32,7 +33,14 @@ from rcm_interfaces_py.codecs import (
     encode_trajectory,
 )
 from rcm_interfaces_py.diagnostics import Health
-from rcm_interfaces_py.messages import MAX_STEPS, InstructionError, Observation, normalize_instruction
+from rcm_interfaces_py.messages import (
+    MAX_STEPS,
+    InstructionError,
+    Observation,
+    ObserverReport,
+    normalize_instruction,
+    unmatched,
+)
 from rcm_interfaces_py.results_log import ResultsLog, add_metrics, summary_line
 from rcm_interfaces_py.runner import declare_parameters, publish_diagnostics, run_node
 from rcm_interfaces_py.visualization import graph_markers, path_message, pose_stamped
@@ -61,10 +69,12 @@ PARAMETERS = {
     "wait_for_navigator_s": (60.0, "seconds to wait for a navigator before an episode starts"),
     "wait_for_critic": (False, "also wait for a critic subscribed to trajectory before an episode starts"),
     "observers": (0, "dataset mode: extra subscribers (e.g. a recorder) on observation and cmd_move to wait for "
-                     "before the first episode (later episodes wait for the navigator only)"),
+                     "before the first episode (later episodes wait for the navigator only); those that report "
+                     "on observer_ready (rcm_record) are also awaited until they have matched every publisher"),
     "exit_when_done": (False, "dataset mode: shut down after the last episode"),
     "results_file": ("", "append one JSON line per episode here: its R2R submission entry, metrics, latencies"),
 }
+MAX_OBSERVERS = 64  # observer reports kept (a report is keyed by node name and pid)
 # inclusive ranges (None = unbounded); a step limit above MAX_STEPS could not travel in a trajectory message
 LIMITS = {"max_steps": (1, MAX_STEPS), "num_episodes": (0, None), "cycles": (1, 1000), "world_seed": (0, None),
           "move_timeout_s": (0.001, None), "republish_s": (0.001, None), "critic_timeout_s": (0.0, None),
@@ -106,6 +116,9 @@ class SimNode(Node):
         # twin would also replay a goal latched before this node started, but every volatile publisher
         # would then log an "incompatible QoS" warning)
         self.create_subscription(String, T.INSTRUCTION, self.on_instruction, T.qos(T.INSTRUCTION))
+        self.create_subscription(T.msg_class(T.OBSERVER_READY), T.OBSERVER_READY, self.on_observer_report,
+                                 T.qos(T.OBSERVER_READY))
+        self.observer_reports: dict[str, ObserverReport] = {}
         self.phase = "waiting" if dataset_mode else "idle"
         self.ready_since: float | None = None
         self.pending_obs: Observation | None = None
@@ -254,6 +267,18 @@ class SimNode(Node):
                 reason = reason or "the critic declined to score the instruction (see its status)"
             self.publish_result(self.sim.finish(status, reason, score.score))
 
+    def on_observer_report(self, msg) -> None:
+        try:
+            report = decode_observer_report(msg)
+        except MessageError as e:
+            self.reject("observer report", f"rejected observer report: {e}")
+            return
+        if report.observer in self.observer_reports or len(self.observer_reports) < MAX_OBSERVERS:
+            self.observer_reports[report.observer] = report
+        else:
+            self.reject("observer report", f"ignored the report of {report.observer!r}: more than {MAX_OBSERVERS} "
+                        "observers have reported")
+
     def on_instruction(self, msg: String) -> None:
         try:
             text = normalize_instruction(msg.data)
@@ -294,22 +319,38 @@ class SimNode(Node):
         seen = min(obs_readers - 1, self.count_subscribers(T.MOVE) - 1)
         if extra and seen < extra:
             missing.append(f"observers ({max(0, seen)} of {extra} on observation and cmd_move)")
+        elif extra:
+            missing += self.unconfirmed_observers()
         if self.p["wait_for_critic"] and self.pub_traj.get_subscription_count() <= extra:
             missing.append("a critic (subscribed to trajectory)")
         return missing
+
+    def unconfirmed_observers(self) -> list[str]:
+        """Observers that report on observer_ready but have not matched every publisher this node sees
+        on the confirmed topics (one report per publisher on observer_ready must have none missing)."""
+        reporters = self.count_publishers(T.OBSERVER_READY)
+        if reporters == 0:
+            return []
+        publishers = {t: self.count_publishers(t) for t in T.CONFIRMED_TOPICS}
+        gaps = {r.observer: unmatched(r, publishers) for r in self.observer_reports.values()}
+        if sum(not g for g in gaps.values()) >= reporters:
+            return []
+        waiting = [f"{name}: {', '.join(g)}" for name, g in gaps.items() if g]
+        return [f"observers matched on every topic ({sum(not g for g in gaps.values())} of {reporters} reporting"
+                + (f"; {'; '.join(waiting)[:300]}" if waiting else "") + ")"]
 
     def tick(self) -> None:
         now = time.monotonic()
         if self.phase == "waiting":
             missing = self.missing_peers(observers=self.finished_episodes == 0)
             ready = not missing
-            if ready and self.ready_since is None:
+            if not ready:
+                self.ready_since = None
+            elif self.ready_since is None:
                 self.ready_since = now  # the graph is complete here; give the others a moment to match too
-            # The graph shows the observers' subscriptions before the navigator's cmd_move publisher has
-            # matched them: a recorder once lost the first 4 episodes' moves, matched 1.2 s after the
-            # graph was complete (an idle CI run). Observers get 3 s; the root fix is observers that
-            # report their own matches.
-            settle = (3.0 if int(self.p["observers"]) else 1.0) if self.sim.served == 0 else 0.0
+            # The graph lists a subscription before every publisher has matched it; observers that report
+            # their matches (rcm_record) are confirmed above, the rest get this settle.
+            settle = 1.0 if self.sim.served == 0 else 0.0
             if (ready and now - self.ready_since >= settle) or now > self.deadline:
                 if not ready:
                     self.status(f"starting episode {self.sim.served + 1} after {self.p['wait_for_navigator_s']} s "
