@@ -607,3 +607,37 @@ def test_each_stage_passes_its_own_weight_decay_to_adam(tiny_world: Path, tiny_m
     train_rl(ctx, nav, critic, "rl_wd")
     train_sil(ctx, nav, critic, "sil_wd", "train")
     assert seen == [0.1, 0.2, 0.3, 0.4]
+
+
+def test_the_anneal_goes_on_from_the_best_checkpoint_at_a_lower_lr(tiny_world: Path, tmp_path: Path,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """supervised.anneal_iterations: a second phase from the first phase's best, at lr * anneal_factor,
+    logged as <stage>_anneal; the best of both is kept."""
+    from rcm_trainer.context import Context
+    from rcm_trainer.supervised import train_supervised
+
+    lrs: list[float] = []
+    build = Context.optimizer
+
+    def record(self, model, lr, weight_decay=0.0):
+        lrs.append(lr)
+        return build(self, model, lr, weight_decay)
+
+    monkeypatch.setattr(Context, "optimizer", record)
+    ctx = Context.create(small_config(tiny_world, tmp_path, "supervised.iterations=4", "common.eval_every=2",
+                                      "supervised.patience=100", "supervised.lr=1e-3",
+                                      "supervised.anneal_iterations=4", "supervised.anneal_factor=0.25"))
+    res = train_supervised(ctx, ctx.new_navigator(), "sl")
+    assert lrs == [1e-3, 2.5e-4]
+
+    def evals(name: str) -> dict[int, float]:
+        recs = [json.loads(line) for line in (tmp_path / f"{name}.log.jsonl").read_text().splitlines()]
+        return {r["iteration"]: r["val_spl"] for r in recs if "val_spl" in r}
+
+    main, tail = evals("sl"), evals("sl_anneal")
+    assert sorted(main) == [0, 2, 4] and sorted(tail) == [0, 2, 4]
+    assert tail[0] == pytest.approx(max(main.values()))  # it starts from the first phase's best weights
+    assert res.best_score == pytest.approx(max(tail.values())) and res.iterations == 8
+    ctx.cfg.supervised.anneal_factor = 0.0
+    with pytest.raises(ValueError, match="anneal_factor 0.0"):
+        train_supervised(ctx, ctx.new_navigator(), "sl_bad")

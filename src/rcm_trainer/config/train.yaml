@@ -43,6 +43,8 @@ supervised:
   feedback: teacher
   student_weight: 0.5
   weight_decay: 0.0005
+  anneal_iterations: 0
+  anneal_factor: 0.1
 rl:
   iterations: 200
   lr: 0.0001

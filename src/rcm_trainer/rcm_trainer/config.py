@@ -92,6 +92,10 @@ class SupervisedConfig:
     feedback: str = "teacher"
     student_weight: float = 0.5  # the student-forcing term's weight under feedback = mixed
     weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
+    # anneal: when the stage ends (cap or early stopping), go on from its best checkpoint at
+    # lr * anneal_factor for up to anneal_iterations more (same evaluation and patience); 0 = off
+    anneal_iterations: int = 0
+    anneal_factor: float = 0.1
 
 
 @dataclass

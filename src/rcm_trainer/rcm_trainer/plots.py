@@ -51,6 +51,12 @@ def training_curves(run_dir: Path, out: Path) -> Path:
         ev = [r for r in recs if key in r]
         if ev:
             axes[1, col].plot([r["iteration"] for r in ev], [r[key] for r in ev], "o-", ms=3)
+        tail = [r for r in logs.get(f"{s}_anneal", []) if key in r]
+        if ev and tail:  # the anneal goes on from the first phase's best checkpoint
+            start = max(ev, key=lambda r: (r[key], -r["iteration"]))["iteration"]
+            axes[1, col].plot([start + r["iteration"] for r in tail], [r[key] for r in tail], "o-", ms=3,
+                              label="anneal (lower lr)")
+            axes[1, col].legend(fontsize=7)
         label = key.replace("val_", "val ") + ("" if s == "critic" else " (selection split)")
         axes[1, col].set_ylabel(label, fontsize=7)
         axes[1, col].set_xlabel("iteration", fontsize=8)

@@ -5,6 +5,10 @@ goal). With `feedback = teacher` the agent follows a*_t (teacher forcing); with 
 actions sampled from its own policy and learns a*_t at the states it reaches (student forcing); with
 `mixed` each batch is walked both ways and L = L_teacher + student_weight * L_sample, so the agent
 also learns to recover from states off the reference path.
+
+`anneal_iterations` > 0 adds a second phase, logged as stage `<stage>_anneal`: from the first phase's
+best checkpoint, the same loss at lr * `anneal_factor`, early-stopped the same way; the first phase's
+best competes as its iteration 0, so the anneal can only keep or improve the selection score.
 """
 
 from __future__ import annotations
@@ -48,7 +52,20 @@ def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Epi
     data = ctx.dataset.splits["train"] + list(extra or [])
     it = batches(data, ctx.cfg.common.batch_size, ctx.rng(stage))
     gen = torch.Generator().manual_seed(ctx.cfg.common.seed)
-    return fit(ctx, stage, model, cfg.lr, cfg.iterations, cfg.patience,
-               lambda _: (sl_loss(agent, ctx, next(it), cfg.feedback, gen, cfg.student_weight), {}),
-               lambda: selection_score(ctx, model),
-               "spl", weight_decay=cfg.weight_decay)
+
+    def phase(name: str, lr: float, iterations: int) -> FitResult:
+        return fit(ctx, name, model, lr, iterations, cfg.patience,
+                   lambda _: (sl_loss(agent, ctx, next(it), cfg.feedback, gen, cfg.student_weight), {}),
+                   lambda: selection_score(ctx, model), "spl", weight_decay=cfg.weight_decay)
+
+    if not 0.0 < cfg.anneal_factor <= 1.0:
+        raise ValueError(f"supervised.anneal_factor {cfg.anneal_factor} must be in (0, 1]")
+    main = phase(stage, cfg.lr, cfg.iterations)
+    if cfg.anneal_iterations <= 0:
+        return main
+    tail = phase(f"{stage}_anneal", cfg.lr * cfg.anneal_factor, cfg.anneal_iterations)  # from main's best
+    # iterations counted on from the first phase's best checkpoint, where the anneal starts
+    history = main.history + [{**h, "iteration": main.best_iteration + h["iteration"]} for h in tail.history]
+    best_it = main.best_iteration + tail.best_iteration
+    return FitResult(tail.best_score, best_it, main.iterations + tail.iterations, main.seconds + tail.seconds,
+                     history)
