@@ -299,6 +299,8 @@ def test_resume_continues_from_the_saved_state(tiny_world: Path, tmp_path: Path)
     res = train_supervised(ctx, ctx.new_navigator(), "sl")
     lines = (tmp_path / "sl.log.jsonl").read_text().count('"loss"')
     assert first == 4 and lines == 6 and res.iterations == 6  # two more, not six again
+    again = train_supervised(ctx, ctx.new_navigator(), "sl")  # a finished stage resumes as finished
+    assert again.iterations == 6 and (tmp_path / "sl.log.jsonl").read_text().count('"loss"') == 6
 
 
 DDP_SCRIPT = """

@@ -217,7 +217,7 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
         history.append({"stage": stage, "iteration": 0, **{f"val_{k}": v for k, v in val.items()}})
         ctx.log(stage, history[-1])
     bar = _progress(ctx, stage, iterations, start)
-    it = start
+    it = start - 1  # the loop sets it; a finished stage that resumes ran start iterations, not one more
     for it in range(start, iterations):
         model.train()
         loss, info = step_loss(it)
