@@ -348,9 +348,11 @@ class SimNode(Node):
                 self.ready_since = None
             elif self.ready_since is None:
                 self.ready_since = now  # the graph is complete here; give the others a moment to match too
-            # The graph lists a subscription before every publisher has matched it; observers that report
-            # their matches (rcm_record) are confirmed above, the rest get this settle.
-            settle = 1.0 if self.sim.served == 0 else 0.0
+            # The graph lists a subscription before every publisher has matched it: a recorder once lost
+            # the first 4 episodes' moves, matched 1.2 s after the graph was complete. Observers that
+            # report their matches (rcm_record) are confirmed above; while any observer does not, 3 s.
+            silent = int(self.p["observers"]) > self.count_publishers(T.OBSERVER_READY)
+            settle = (3.0 if silent else 1.0) if self.sim.served == 0 else 0.0
             if (ready and now - self.ready_since >= settle) or now > self.deadline:
                 if not ready:
                     self.status(f"starting episode {self.sim.served + 1} after {self.p['wait_for_navigator_s']} s "
