@@ -351,8 +351,9 @@ class SimNode(Node):
             # The graph lists a subscription before every publisher has matched it: a recorder once lost
             # the first 4 episodes' moves, matched 1.2 s after the graph was complete. Observers that
             # report their matches (rcm_record) are confirmed above; while any observer does not, 3 s.
-            silent = int(self.p["observers"]) > self.count_publishers(T.OBSERVER_READY)
-            settle = (3.0 if silent else 1.0) if self.sim.served == 0 else 0.0
+            settle = 0.0
+            if self.sim.served == 0:
+                settle = 3.0 if int(self.p["observers"]) > self.count_publishers(T.OBSERVER_READY) else 1.0
             if (ready and now - self.ready_since >= settle) or now > self.deadline:
                 if not ready:
                     self.status(f"starting episode {self.sim.served + 1} after {self.p['wait_for_navigator_s']} s "
