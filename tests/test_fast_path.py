@@ -120,7 +120,7 @@ def test_critic_trajectory_encoding_matches_the_reference(tiny_world: Path, tmp_
     ref.load_state_dict(critic.trajectory.state_dict())
     panos, acts, steps = teacher_trajectories(ctx.env, eps, torch.device("cpu"))
     with torch.no_grad():
-        hs, mask, (h, c) = critic.encode(panos, acts, steps)
+        (hs, mask, _, _), (h, c) = critic.encode(panos, acts, steps)
         state = ref.init_state(len(eps), torch.device("cpu"))
         outs = []
         for i in range(panos.shape[1]):  # the original loop: state frozen after a trajectory's end

@@ -16,7 +16,7 @@ import pytest
 import torch
 from conftest import small_config
 from rcm_core.checkpoint import CheckpointError, load_model, save_checkpoint
-from rcm_core.critic import CriticConfig, MatchingCritic
+from rcm_core.critic import CriticConfig, MatchingCritic, SpeakerMemory
 from rcm_core.model import Attention, Navigator, NavigatorConfig
 from rcm_core.rollout import Rollout
 from rcm_core.vocabulary import EOS, PAD, UNK, Vocabulary, load_glove, tokenize
@@ -118,6 +118,42 @@ def test_intrinsic_reward_is_length_normalised_probability() -> None:
     panos2[1, 2] = 100.0
     with torch.no_grad():
         assert float(critic.intrinsic_reward(panos2, acts, steps, tokens, lengths)[1]) == pytest.approx(float(r[1]))
+
+
+def test_view_context_critic_reads_the_views_masks_padding_and_round_trips(tiny_world: Path, tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.critic_stage import pretrain_critic
+
+    torch.manual_seed(0)
+    plain = MatchingCritic(CriticConfig(9, 4, 8, 16, 8, 16, 16, 0.0))
+    viewing = MatchingCritic(CriticConfig(9, 4, 8, 16, 8, 16, 16, 0.0, view_context=True)).eval()
+    assert not any(k.startswith("view_attention") for k in plain.state_dict())  # old checkpoints still fit
+    panos, acts = torch.randn(2, 3, 36, 132), torch.randn(2, 3, 132)
+    steps, lengths = torch.tensor([3, 2]), torch.tensor([4, 2])
+    tokens = torch.tensor([[4, 5, 6, EOS], [7, EOS, PAD, PAD]])
+    with torch.no_grad():
+        r = viewing.intrinsic_reward(panos, acts, steps, tokens, lengths)
+        padded = panos.clone()
+        padded[1, 2] = 100.0  # a step beyond trajectory 1's length: masked in both attentions
+        assert float(viewing.intrinsic_reward(padded, acts, steps, tokens, lengths)[1]) == pytest.approx(float(r[1]))
+        # the views reach the words directly: with the trajectory LSTM's share of the read zeroed,
+        # changing one view of a valid step still changes the reward
+        viewing.projection[0].weight[:, 16:32] = 0.0
+        base = viewing.intrinsic_reward(panos, acts, steps, tokens, lengths)
+        seen = panos.clone()
+        seen[0, 1, 7] += 5.0
+        assert float(viewing.intrinsic_reward(seen, acts, steps, tokens, lengths)[0]) != pytest.approx(float(base[0]))
+        spoken = viewing.generate(panos, acts, steps, max_len=6, eos=EOS)
+    assert spoken.shape[0] == 2 and spoken.shape[1] <= 6
+    ctx = Context.create(small_config(tiny_world, tmp_path, "critic.iterations=4", "common.eval_every=2",
+                                      "critic.view_context=true"))
+    critic, info = pretrain_critic(ctx)
+    assert critic.cfg.view_context and math.isfinite(info["val_seen_perplexity"])
+    ctx.save(tmp_path / "critic.pt", "critic", critic)
+    loaded = ctx.load_critic(tmp_path / "critic.pt")
+    assert loaded.cfg.view_context
+    for a, b in zip(critic.state_dict().values(), loaded.state_dict().values()):
+        assert torch.equal(a, b)
 
 
 def test_navigator_masks_padding_and_both_variants_run() -> None:
@@ -532,7 +568,7 @@ def test_reference_wins_and_gap_are_zero_for_a_critic_blind_to_the_path(tiny_wor
     def encode_nothing(panoramas, actions, steps):
         b, t = panoramas.shape[:2]
         mask = torch.arange(t)[None, :] < steps[:, None]
-        return torch.zeros(b, t, hidden), mask, (torch.zeros(b, hidden), torch.zeros(b, hidden))
+        return SpeakerMemory(torch.zeros(b, t, hidden), mask), (torch.zeros(b, hidden), torch.zeros(b, hidden))
 
     blind.encode = encode_nothing
     check = critic_separation(ctx, nav, blind, "val_unseen")
@@ -540,6 +576,36 @@ def test_reference_wins_and_gap_are_zero_for_a_critic_blind_to_the_path(tiny_wor
     assert check["reference_wins"] == 0.0 and check["reference_gap"] < 1e-5
     trained = critic_separation(ctx, nav, ctx.load_critic(tiny_models["critic"]), "val_unseen")
     assert trained["reference_gap"] > 1e-3
+
+
+def test_grounding_gain_is_zero_for_a_path_blind_critic_and_pairs_other_houses(tiny_world: Path, tiny_models: dict,
+                                                                                tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.critic_check import grounding_gain, other_house_partner
+
+    ctx = Context.create(small_config(tiny_world, tmp_path))
+    episodes = ctx.dataset.splits["val_seen"]
+    assert len({e.scan for e in episodes}) > 1
+    for i in range(len(episodes)):
+        assert episodes[other_house_partner(episodes, i)].scan != episodes[i].scan
+    one_house = [e for e in episodes if e.scan == episodes[0].scan][:3]
+    assert other_house_partner(one_house, 1) == 1
+    blind = ctx.load_critic(tiny_models["critic"])
+    hidden = blind.cfg.trajectory_hidden
+
+    def encode_nothing(panoramas, actions, steps):
+        b, t = panoramas.shape[:2]
+        mask = torch.arange(t)[None, :] < steps[:, None]
+        return SpeakerMemory(torch.zeros(b, t, hidden), mask), (torch.zeros(b, hidden), torch.zeros(b, hidden))
+
+    blind.encode = encode_nothing
+    none = grounding_gain(ctx, blind, "val_seen")
+    assert none["tokens"] > 0 and abs(none["mean_gain"]) < 1e-6
+    assert all(abs(g) < 1e-4 for _, g in none["largest"] + none["smallest"])
+    trained = grounding_gain(ctx, ctx.load_critic(tiny_models["critic"]), "val_seen", top=3)
+    assert abs(trained["mean_gain"]) > 1e-4 and len(trained["largest"]) == 3
+    gains = [g for _, g in trained["largest"]]
+    assert gains == sorted(gains, reverse=True) and trained["largest"][0][1] >= trained["smallest"][0][1]
 
 
 def test_sil_selection_compares_the_critics_pick_with_greedy(tiny_world: Path, tiny_models: dict,

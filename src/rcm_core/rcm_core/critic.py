@@ -4,11 +4,17 @@ Trajectory encoder: the navigator's `TrajectoryCell` (history attention over eac
 LSTM on [v_t, a_t]) gives {h_t}. Language decoder: its own 300-d embedding, LSTM 512, attention
 (dim 512) over {h_t}, then Linear -> Tanh -> Linear -> softmax over the vocabulary.
 R_intr = p_beta(X | tau) ** (1 / |X|): the geometric mean of the per-word probabilities, in [0, 1].
+
+`view_context` (a deviation, off by default): the decoder also attends over every view of every
+visited panorama and reads the attended view with the word. Through {h_t} alone the speaker hardly
+learns room and object names (they are hardly more likely under the instruction's own path than
+under a path of another house); README, "The matching critic", has the measurement.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -28,10 +34,20 @@ class CriticConfig:
     decoder_hidden: int = K.HIDDEN
     attention_dim: int = K.HIDDEN
     dropout: float = K.DROPOUT
+    view_context: bool = False  # the decoder also attends over every view of the path
 
     @property
     def input_dim(self) -> int:
         return K.input_dim(self.feature_dim)
+
+
+class SpeakerMemory(NamedTuple):
+    """What the decoder attends over: {h_t} [B, T, H] and its mask [B, T]; with `view_context`, every
+    view of the path [B, T * 36, D+128] and its mask, else None."""
+    states: torch.Tensor
+    mask: torch.Tensor
+    views: torch.Tensor | None = None
+    view_mask: torch.Tensor | None = None
 
 
 class MatchingCritic(nn.Module):
@@ -42,54 +58,64 @@ class MatchingCritic(nn.Module):
         self.embedding = nn.Embedding(cfg.vocab_size, cfg.embedding_dim, padding_idx=PAD)
         self.decoder = nn.LSTM(cfg.embedding_dim, cfg.decoder_hidden, batch_first=True)
         self.attention = Attention(cfg.decoder_hidden, cfg.trajectory_hidden, cfg.attention_dim)
-        self.projection = nn.Sequential(nn.Linear(cfg.decoder_hidden + cfg.trajectory_hidden, cfg.decoder_hidden),
+        read = cfg.decoder_hidden + cfg.trajectory_hidden
+        if cfg.view_context:
+            self.view_attention = Attention(cfg.decoder_hidden, cfg.input_dim, cfg.attention_dim)
+            read += cfg.input_dim
+        self.projection = nn.Sequential(nn.Linear(read, cfg.decoder_hidden),
                                         nn.Tanh(), Dropout(cfg.dropout),
                                         nn.Linear(cfg.decoder_hidden, cfg.vocab_size))
         self.drop = Dropout(cfg.dropout)
 
     def encode(self, panoramas: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor
-               ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+               ) -> tuple[SpeakerMemory, tuple[torch.Tensor, torch.Tensor]]:
         """panoramas [B, T, 36, D+128], actions [B, T, D+128] (the action taken at each step),
-        steps [B] valid lengths -> ({h_t} [B, T, H], mask [B, T], final state)."""
+        steps [B] valid lengths -> (what the decoder attends over, the final state)."""
         b, t = panoramas.shape[:2]
         mask = torch.arange(t, device=panoramas.device)[None, :] < steps.to(panoramas.device)[:, None]
         panoramas = self.drop(panoramas.to(compute_dtype(panoramas)))  # cast once, not per use
         # h_t = LSTM([v_t, a_t], h_{t-1}): the action taken at each step is the cell's action input
         _, hs, state, _ = self.trajectory.sequence(panoramas, actions, self.trajectory.init_state(b, panoramas.device),
                                                 active=mask)
-        return hs, mask, state
+        if not self.cfg.view_context:
+            return SpeakerMemory(hs, mask), state
+        v = panoramas.shape[2]
+        views = panoramas.reshape(b, t * v, panoramas.shape[3])
+        return SpeakerMemory(hs, mask, views, mask[:, :, None].expand(b, t, v).reshape(b, t * v)), state
 
     def token_log_probs(self, panoramas: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor,
                         tokens: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         """log p(w_i | w_<i, tau) for each target token (instruction tokens ending in <EOS>): [B, L], 0 at PAD."""
-        ctx, ctx_mask, (h, c) = self.encode(panoramas, actions, steps)
+        memory, (h, c) = self.encode(panoramas, actions, steps)
         b, length = tokens.shape
         inputs = torch.cat([torch.full((b, 1), BOS, dtype=tokens.dtype, device=tokens.device), tokens[:, :-1]], 1)
         dec, _ = self.decoder(self.drop(self.embedding(inputs)), (h.unsqueeze(0), c.unsqueeze(0)))
-        logits = self._word_logits(dec, ctx, ctx_mask).float()
+        logits = self._word_logits(dec, memory).float()
         logp = torch.log_softmax(logits, -1).gather(2, tokens.unsqueeze(2)).squeeze(2)
         valid = torch.arange(length, device=tokens.device)[None, :] < lengths.to(tokens.device)[:, None]
         return logp * valid
 
-    def _word_logits(self, dec: torch.Tensor, ctx: torch.Tensor, ctx_mask: torch.Tensor) -> torch.Tensor:
-        """dec [B, L, H] decoder states -> vocabulary logits [B, L, V], attending over {h_t} (all L at once)."""
-        scores = torch.bmm(self.attention.w_q(dec), self.attention.w_x(ctx).transpose(1, 2)).float()  # [B, L, T]
-        weights = torch.softmax(scores.masked_fill(~ctx_mask[:, None, :], float("-inf")), -1)
-        attended = torch.bmm(weights.to(ctx.dtype), ctx)
-        return self.projection(self.drop(torch.cat([dec.to(attended.dtype), attended], 2)))
+    def _word_logits(self, dec: torch.Tensor, memory: SpeakerMemory) -> torch.Tensor:
+        """dec [B, L, H] decoder states -> vocabulary logits [B, L, V], attending over {h_t} (and the
+        views, with `view_context`), all L at once."""
+        attended = _attend(self.attention, dec, memory.states, memory.mask)
+        read = [dec.to(attended.dtype), attended]
+        if memory.views is not None:
+            read.append(_attend(self.view_attention, dec, memory.views.to(attended.dtype), memory.view_mask))
+        return self.projection(self.drop(torch.cat(read, 2)))
 
     @torch.no_grad()
     def generate(self, panoramas: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor, max_len: int,
                  eos: int, sample: bool = False, generator: torch.Generator | None = None) -> torch.Tensor:
         """Speak an instruction for each trajectory (greedy or sampled): [B, <= max_len] ids ending in <EOS>."""
-        ctx, ctx_mask, (h, c) = self.encode(panoramas, actions, steps)
+        memory, (h, c) = self.encode(panoramas, actions, steps)
         b = panoramas.shape[0]
         word = torch.full((b, 1), BOS, dtype=torch.long, device=panoramas.device)
         state = (h.unsqueeze(0), c.unsqueeze(0))
         out, done = [], torch.zeros(b, dtype=torch.bool, device=panoramas.device)
         for _ in range(max_len):
             dec, state = self.decoder(self.embedding(word), state)
-            logits = self._word_logits(dec, ctx, ctx_mask)[:, 0].float()
+            logits = self._word_logits(dec, memory)[:, 0].float()
             logits[:, PAD] = float("-inf")
             logits[:, BOS] = float("-inf")
             nxt = (torch.multinomial(torch.softmax(logits, -1), 1, generator=generator) if sample
@@ -113,6 +139,13 @@ class MatchingCritic(nn.Module):
     def intrinsic_reward(self, panoramas, actions, steps, tokens, lengths) -> torch.Tensor:
         """R_intr = exp(mean_i log p(w_i | w_<i, tau)) per trajectory, in [0, 1]: [B]."""
         return length_normalised(self.instruction_log_prob(panoramas, actions, steps, tokens, lengths), lengths)
+
+
+def _attend(attention: Attention, query: torch.Tensor, keys: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Dot-product attention of each query [B, L, Hq] over keys [B, N, K] (mask [B, N]) -> [B, L, K]."""
+    scores = torch.bmm(attention.w_q(query), attention.w_x(keys).transpose(1, 2)).float()  # [B, L, N]
+    weights = torch.softmax(scores.masked_fill(~mask[:, None, :], float("-inf")), -1)
+    return torch.bmm(weights.to(keys.dtype), keys)
 
 
 def token_nll(token_log_probs: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:

@@ -32,6 +32,7 @@ critic:
   contrast_weight: 0.0
   negatives: 1
   weight_decay: 0.0005
+  view_context: false
 augment:
   enabled: true
   paths_per_house: 24

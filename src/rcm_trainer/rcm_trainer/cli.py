@@ -186,7 +186,7 @@ def _run(args: argparse.Namespace, cfg) -> int:
         print(format_profile(profile))
         print(json.dumps(profile))
     elif args.command == "critic-check":
-        from .critic_check import critic_separation, sil_selection
+        from .critic_check import critic_separation, grounding_gain, sil_selection
         navigator, critic = ctx.load_navigator(args.checkpoint), ctx.load_critic(args.critic)
         check = critic_separation(ctx, navigator, critic, args.split)
         print(f"{args.split}: ROC AUC of R_intr {check['auc']:.3f} ({check['successes']} successes of "
@@ -201,8 +201,13 @@ def _run(args: argparse.Namespace, cfg) -> int:
         print(f"{args.split}: SR greedy {100 * sil['sr_greedy']:.1f} %, one sample {100 * sil['sr_sample']:.1f} %, "
               f"the sample of {sil['samples']} with the best R_intr (SIL's pick) {100 * sil['sr_critic_pick']:.1f} %, "
               f"any of them {100 * sil['sr_oracle']:.1f} %; within-instruction AUC {sil['auc_within']:.3f}")
+        grounding = grounding_gain(ctx, critic, args.split)
+        words = ", ".join(f"{w} {g:+.2f}" for w, g in grounding["largest"])
+        least = ", ".join(f"{w} {g:+.2f}" for w, g in grounding["smallest"])
+        print(f"{args.split}: the own path over another house's adds {grounding['mean_gain']:.3f} nats per word; "
+              f"most to {words}; least to {least}")
         print(json.dumps({**{k: v for k, v in check.items() if k not in ("scores", "success", "results")},
-                          "sil_selection": sil}))
+                          "sil_selection": sil, "grounding": grounding}))
     elif args.command == "evaluate":
         model = ctx.load_navigator(args.checkpoint)
         if args.mode == "beam":

@@ -68,6 +68,7 @@ class CriticStageConfig:
     contrast_weight: float = 0.0
     negatives: int = 1  # near-miss paths per instruction when contrast_weight > 0
     weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
+    view_context: bool = False  # the speaker's decoder also attends over every view (a deviation)
 
 
 @dataclass

@@ -17,6 +17,11 @@ critic that reads the path should be near 1; one that ignores it, near 0.5; exac
 win), and the mean absolute gap between the two in nats per word. The same instruction is scored
 twice, so only the path decides.
 
+`grounding_gain` asks which words the speaker reads from the path at all: per token, the instruction's
+teacher-forced log-likelihood under its own reference path minus under the reference path of an
+episode in another house. A speaker that hears only a path's shape gains on "left" and "stop" and
+not on room or object names.
+
 `sil_selection` asks what Self-Supervised Imitation needs: of the `samples` trajectories sampled per
 instruction, does the one with the best R_intr (the one SIL keeps) succeed more often than the
 greedy trajectory the policy already walks? There the instruction is the same for every candidate,
@@ -32,10 +37,11 @@ from rcm_core.critic import MatchingCritic, length_normalised
 from rcm_core.model import Navigator
 
 from .context import Context
-from .critic_stage import token_batch
+from .critic_stage import teacher_trajectories, token_batch
 from .sil import sampled_and_scored
 
 ALTERNATIVES = 4  # other trajectories of the same house each instruction is also scored under
+MIN_WORD_COUNT = 20  # tokens a word needs in the split before grounding_gain ranks it
 
 
 def roc_auc(scores: np.ndarray, positive: np.ndarray) -> float:
@@ -117,6 +123,49 @@ def _scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tensor, ..
     per_word = lengths.to(own.device).clamp(min=1)
     contrast = (own - alt / ALTERNATIVES) / per_word
     return length_normalised(own, lengths).cpu(), contrast.cpu().numpy(), ((ref - own) / per_word).cpu().numpy()
+
+
+def other_house_partner(episodes: list, i: int) -> int:
+    """Index of the first episode after i (cyclically, starting half the split away) in another house;
+    i itself when the split has one house."""
+    n = len(episodes)
+    for k in range(n):
+        j = (i + n // 2 + k) % n
+        if episodes[j].scan != episodes[i].scan:
+            return j
+    return i
+
+
+@torch.no_grad()
+def grounding_gain(ctx: Context, critic: MatchingCritic, split: str, top: int = 8) -> dict:
+    """Mean gain per token of log p(w | w_<i, own reference path) over log p(w | w_<i, another house's
+    reference path), and the words (seen >= MIN_WORD_COUNT times) with the largest and smallest mean gain."""
+    episodes = ctx.dataset.splits[split]
+    partner = [episodes[other_house_partner(episodes, i)] for i in range(len(episodes))]
+    was = critic.training
+    critic.eval()
+    sums: dict[int, float] = {}
+    counts: dict[int, int] = {}
+    for i in range(0, len(episodes), EVAL_CHUNK):
+        chunk = episodes[i:i + EVAL_CHUNK]
+        tokens, lengths = token_batch(ctx, [e.instruction for e in chunk])
+        with ctx.autocast():
+            own = critic.token_log_probs(*teacher_trajectories(ctx.env, chunk, ctx.device), tokens, lengths).float()
+            other = critic.token_log_probs(*teacher_trajectories(ctx.env, partner[i:i + EVAL_CHUNK], ctx.device),
+                                           tokens, lengths).float()
+        gain = (own - other).cpu().numpy()
+        ids = tokens.cpu().numpy()
+        for b, n in enumerate(lengths.tolist()):
+            for w, g in zip(ids[b, :n].tolist(), gain[b, :n].tolist()):
+                sums[w] = sums.get(w, 0.0) + g
+                counts[w] = counts.get(w, 0) + 1
+    critic.train(was)
+    total = sum(counts.values())
+    ranked = sorted(((sums[w] / counts[w], ctx.vocab.words[w]) for w in counts if counts[w] >= MIN_WORD_COUNT),
+                    reverse=True)
+    return {"split": split, "tokens": total, "mean_gain": sum(sums.values()) / max(total, 1),
+            "largest": [[w, round(g, 4)] for g, w in ranked[:top]],
+            "smallest": [[w, round(g, 4)] for g, w in ranked[-top:][::-1]]}
 
 
 @torch.no_grad()
