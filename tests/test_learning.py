@@ -436,6 +436,8 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
         assert (tmp_path / "results" / png).stat().st_size > 10_000, png
     first = (tmp_path / "results" / "tables.md").read_text()
     assert "| RCM | " in first and "| + beam search | " in first
+    # the command is the one run, as a user types it, not how this process was launched
+    assert f"rcm_train pipeline --data {tiny_world} --out {tmp_path / 'runs'} --seeds 0 1" in first
     assert "## Language use" in first and "| ROC AUC of R_intr (val_unseen) | " in first
     for row in ("RCM", "Speaker-Follower", "RCM + SIL (unseen)"):
         for summary in tables["per_seed"]:
@@ -553,6 +555,16 @@ def test_roc_auc_is_the_share_of_correctly_ordered_pairs(tiny_world: Path, tiny_
     assert failures > 0 and 0.0 <= check["reference_wins"] <= 1.0 and check["reference_gap"] >= 0.0
 
 
+def _blind_memory(critic: MatchingCritic, panoramas: torch.Tensor, steps: torch.Tensor) -> SpeakerMemory:
+    """What a critic blind to the path attends over: zeros of the right shapes, whatever the path."""
+    b, t, v, d = panoramas.shape
+    mask = torch.arange(t)[None, :] < steps[:, None]
+    if not critic.cfg.view_context:
+        return SpeakerMemory(torch.zeros(b, t, critic.cfg.trajectory_hidden), mask)
+    return SpeakerMemory(torch.zeros(b, t, critic.cfg.trajectory_hidden), mask, torch.zeros(b, t * v, d),
+                         mask[:, :, None].expand(b, t, v).reshape(b, t * v))
+
+
 def test_reference_wins_and_gap_are_zero_for_a_critic_blind_to_the_path(tiny_world: Path, tiny_models: dict,
                                                                     tmp_path: Path) -> None:
     """A critic whose trajectory encoding is zeros whatever the path scores the reference path and the
@@ -566,9 +578,8 @@ def test_reference_wins_and_gap_are_zero_for_a_critic_blind_to_the_path(tiny_wor
     hidden = blind.cfg.trajectory_hidden
 
     def encode_nothing(panoramas, actions, steps):
-        b, t = panoramas.shape[:2]
-        mask = torch.arange(t)[None, :] < steps[:, None]
-        return SpeakerMemory(torch.zeros(b, t, hidden), mask), (torch.zeros(b, hidden), torch.zeros(b, hidden))
+        zeros = torch.zeros(len(steps), hidden)
+        return _blind_memory(blind, panoramas, steps), (zeros, zeros.clone())
 
     blind.encode = encode_nothing
     check = critic_separation(ctx, nav, blind, "val_unseen")
@@ -594,9 +605,8 @@ def test_grounding_gain_is_zero_for_a_path_blind_critic_and_pairs_other_houses(t
     hidden = blind.cfg.trajectory_hidden
 
     def encode_nothing(panoramas, actions, steps):
-        b, t = panoramas.shape[:2]
-        mask = torch.arange(t)[None, :] < steps[:, None]
-        return SpeakerMemory(torch.zeros(b, t, hidden), mask), (torch.zeros(b, hidden), torch.zeros(b, hidden))
+        zeros = torch.zeros(len(steps), hidden)
+        return _blind_memory(blind, panoramas, steps), (zeros, zeros.clone())
 
     blind.encode = encode_nothing
     none = grounding_gain(ctx, blind, "val_seen")

@@ -27,12 +27,12 @@ model:
   drop_orientation: true
 critic:
   iterations: 2000
-  lr: 0.0001
+  lr: 0.0005
   patience: 4
   contrast_weight: 0.0
   negatives: 1
   weight_decay: 0.0005
-  view_context: false
+  view_context: true
 augment:
   enabled: true
   paths_per_house: 24

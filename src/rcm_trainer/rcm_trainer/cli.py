@@ -113,6 +113,8 @@ def _init_distributed() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    # the command as a user types it, whatever launched this process (an entry point, python -m, a path)
+    args.argv_text = " ".join(["rcm_train"] + [shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv)])
     try:
         if args.command == "export":
             return export(args.checkpoint, args.kind, args.out)
@@ -134,7 +136,7 @@ def _run(args: argparse.Namespace, cfg) -> int:
     from .context import Context
 
     if args.command == "pipeline":
-        return run_pipeline(cfg, args.seeds, args.results, argv_text=" ".join(shlex.quote(a) for a in sys.argv))
+        return run_pipeline(cfg, args.seeds, args.results, argv_text=args.argv_text)
     ctx = Context.create(cfg)
     check_splits(args, cfg, list(ctx.dataset.splits))
     if args.command == "critic":

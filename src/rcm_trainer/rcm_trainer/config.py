@@ -60,15 +60,16 @@ class ModelConfig:
 
 @dataclass
 class CriticStageConfig:
-    # val_seen perplexity 44 at 100 iterations, 8.4 at 400, 6.4 at 700 and still falling (measured)
+    # world v4: lr 1e-4 (the paper's) reached val_seen perplexity 5.35 at 2000 iterations, still
+    # falling; lr 5e-4 with view_context 4.51 at 1000 and 4.32 at 2000, flat (README, measured)
     iterations: int = 2000
-    lr: float = 1e-4
+    lr: float = 5e-4
     patience: int = 4  # evaluations without a better validation perplexity before stopping
     # > 0: also train the reference path to out-score near-miss paths (critic_stage; a deviation)
     contrast_weight: float = 0.0
     negatives: int = 1  # near-miss paths per instruction when contrast_weight > 0
     weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
-    view_context: bool = False  # the speaker's decoder also attends over every view (a deviation)
+    view_context: bool = True  # the speaker's decoder also attends over every view (a deviation)
 
 
 @dataclass
