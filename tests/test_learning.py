@@ -136,9 +136,9 @@ def test_view_context_critic_reads_the_views_masks_padding_and_round_trips(tiny_
         padded = panos.clone()
         padded[1, 2] = 100.0  # a step beyond trajectory 1's length: masked in both attentions
         assert float(viewing.intrinsic_reward(padded, acts, steps, tokens, lengths)[1]) == pytest.approx(float(r[1]))
-        # the views reach the words directly: with the trajectory LSTM's share of the read zeroed,
-        # changing one view of a valid step still changes the reward
-        viewing.projection[0].weight[:, 16:32] = 0.0
+        # the views reach the words directly: with the decoder state's and the trajectory states'
+        # shares of the read zeroed, changing one view of a valid step still changes the reward
+        viewing.projection[0].weight[:, :32] = 0.0
         base = viewing.intrinsic_reward(panos, acts, steps, tokens, lengths)
         seen = panos.clone()
         seen[0, 1, 7] += 5.0
@@ -555,14 +555,22 @@ def test_roc_auc_is_the_share_of_correctly_ordered_pairs(tiny_world: Path, tiny_
     assert failures > 0 and 0.0 <= check["reference_wins"] <= 1.0 and check["reference_gap"] >= 0.0
 
 
-def _blind_memory(critic: MatchingCritic, panoramas: torch.Tensor, steps: torch.Tensor) -> SpeakerMemory:
-    """What a critic blind to the path attends over: zeros of the right shapes, whatever the path."""
-    b, t, v, d = panoramas.shape
-    mask = torch.arange(t)[None, :] < steps[:, None]
-    if not critic.cfg.view_context:
-        return SpeakerMemory(torch.zeros(b, t, critic.cfg.trajectory_hidden), mask)
-    return SpeakerMemory(torch.zeros(b, t, critic.cfg.trajectory_hidden), mask, torch.zeros(b, t * v, d),
-                         mask[:, :, None].expand(b, t, v).reshape(b, t * v))
+def _blind_critic(critic: MatchingCritic) -> MatchingCritic:
+    """`critic` made blind to the path: it attends over zeros of the right shapes and starts its
+    decoder from zeros, whatever the path."""
+    hidden = critic.cfg.trajectory_hidden
+
+    def encode_nothing(panoramas, actions, steps):
+        b, t, v, d = panoramas.shape
+        mask = torch.arange(t)[None, :] < steps[:, None]
+        zeros = torch.zeros(b, hidden)
+        if not critic.cfg.view_context:
+            return SpeakerMemory(torch.zeros(b, t, hidden), mask), (zeros, zeros.clone())
+        return SpeakerMemory(torch.zeros(b, t, hidden), mask, torch.zeros(b, t * v, d),
+                             mask[:, :, None].expand(b, t, v).reshape(b, t * v)), (zeros, zeros.clone())
+
+    critic.encode = encode_nothing
+    return critic
 
 
 def test_reference_wins_and_gap_are_zero_for_a_critic_blind_to_the_path(tiny_world: Path, tiny_models: dict,
@@ -574,14 +582,7 @@ def test_reference_wins_and_gap_are_zero_for_a_critic_blind_to_the_path(tiny_wor
 
     ctx = Context.create(small_config(tiny_world, tmp_path))
     nav = ctx.load_navigator(tiny_models["navigator"])
-    blind = ctx.load_critic(tiny_models["critic"])
-    hidden = blind.cfg.trajectory_hidden
-
-    def encode_nothing(panoramas, actions, steps):
-        zeros = torch.zeros(len(steps), hidden)
-        return _blind_memory(blind, panoramas, steps), (zeros, zeros.clone())
-
-    blind.encode = encode_nothing
+    blind = _blind_critic(ctx.load_critic(tiny_models["critic"]))
     check = critic_separation(ctx, nav, blind, "val_unseen")
     assert check["successes"] < check["episodes"]
     assert check["reference_wins"] == 0.0 and check["reference_gap"] < 1e-5
@@ -601,14 +602,7 @@ def test_grounding_gain_is_zero_for_a_path_blind_critic_and_pairs_other_houses(t
         assert episodes[other_house_partner(episodes, i)].scan != episodes[i].scan
     one_house = [e for e in episodes if e.scan == episodes[0].scan][:3]
     assert other_house_partner(one_house, 1) == 1
-    blind = ctx.load_critic(tiny_models["critic"])
-    hidden = blind.cfg.trajectory_hidden
-
-    def encode_nothing(panoramas, actions, steps):
-        zeros = torch.zeros(len(steps), hidden)
-        return _blind_memory(blind, panoramas, steps), (zeros, zeros.clone())
-
-    blind.encode = encode_nothing
+    blind = _blind_critic(ctx.load_critic(tiny_models["critic"]))
     none = grounding_gain(ctx, blind, "val_seen")
     assert none["tokens"] > 0 and abs(none["mean_gain"]) < 1e-6
     assert all(abs(g) < 1e-4 for _, g in none["largest"] + none["smallest"])

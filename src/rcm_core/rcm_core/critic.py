@@ -8,7 +8,7 @@ R_intr = p_beta(X | tau) ** (1 / |X|): the geometric mean of the per-word probab
 `view_context` (a deviation, off by default): the decoder also attends over every view of every
 visited panorama and reads the attended view with the word. Through {h_t} alone the speaker hardly
 learns room and object names (they are hardly more likely under the instruction's own path than
-under a path of another house); README, "The matching critic", has the measurement.
+under a path of another house); README, "What the matching critic reads", has the measurement.
 """
 
 from __future__ import annotations
@@ -98,10 +98,10 @@ class MatchingCritic(nn.Module):
     def _word_logits(self, dec: torch.Tensor, memory: SpeakerMemory) -> torch.Tensor:
         """dec [B, L, H] decoder states -> vocabulary logits [B, L, V], attending over {h_t} (and the
         views, with `view_context`), all L at once."""
-        attended = _attend(self.attention, dec, memory.states, memory.mask)
+        attended, _ = self.attention(dec, memory.states, memory.mask)  # L queries at once
         read = [dec.to(attended.dtype), attended]
         if memory.views is not None:
-            read.append(_attend(self.view_attention, dec, memory.views.to(attended.dtype), memory.view_mask))
+            read.append(self.view_attention(dec, memory.views.to(attended.dtype), memory.view_mask)[0])
         return self.projection(self.drop(torch.cat(read, 2)))
 
     @torch.no_grad()
@@ -139,13 +139,6 @@ class MatchingCritic(nn.Module):
     def intrinsic_reward(self, panoramas, actions, steps, tokens, lengths) -> torch.Tensor:
         """R_intr = exp(mean_i log p(w_i | w_<i, tau)) per trajectory, in [0, 1]: [B]."""
         return length_normalised(self.instruction_log_prob(panoramas, actions, steps, tokens, lengths), lengths)
-
-
-def _attend(attention: Attention, query: torch.Tensor, keys: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Dot-product attention of each query [B, L, Hq] over keys [B, N, K] (mask [B, N]) -> [B, L, K]."""
-    scores = torch.bmm(attention.w_q(query), attention.w_x(keys).transpose(1, 2)).float()  # [B, L, N]
-    weights = torch.softmax(scores.masked_fill(~mask[:, None, :], float("-inf")), -1)
-    return torch.bmm(weights.to(keys.dtype), keys)
 
 
 def token_nll(token_log_probs: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
