@@ -713,3 +713,63 @@ def test_the_anneal_goes_on_from_the_best_checkpoint_at_a_lower_lr(tiny_world: P
     ctx.cfg.supervised.anneal_factor = 0.0
     with pytest.raises(ValueError, match="anneal_factor 0.0"):
         train_supervised(ctx, ctx.new_navigator(), "sl_bad")
+
+
+def test_weight_average_by_hand_and_the_swap_restores_the_trained_weights() -> None:
+    from rcm_trainer.context import WeightAverage
+
+    model = torch.nn.Linear(1, 1, bias=False)
+    model.register_buffer("steps", torch.tensor(0))
+    with torch.no_grad():
+        model.weight.fill_(1.0)
+    avg = WeightAverage(model, 0.5)
+    with torch.no_grad():
+        model.weight.fill_(3.0)
+        model.steps.fill_(7)
+    avg.update(model)  # decay ramps: min(0.5, 2 / 11)
+    d = 2 / 11
+    assert avg.state()["weight"].item() == pytest.approx(d * 1.0 + (1 - d) * 3.0)
+    assert avg.state()["steps"].item() == 7  # integer buffers are copied, not averaged
+    for _ in range(20):
+        avg.update(model)
+    assert avg.state()["weight"].item() == pytest.approx(3.0, abs=1e-5)
+    with torch.no_grad():
+        model.weight.fill_(5.0)
+    avg.update(model)  # now the full decay 0.5 applies
+    assert avg.state()["weight"].item() == pytest.approx(0.5 * 3.0 + 0.5 * 5.0, abs=1e-4)
+    with avg.swapped_in(model):
+        assert model.weight.item() == pytest.approx(4.0, abs=1e-4)
+    assert model.weight.item() == 5.0
+    with pytest.raises(ValueError, match="ema_decay must lie in"):
+        WeightAverage(model, 1.0)
+
+
+def test_with_ema_the_fit_scores_keeps_and_resumes_the_averaged_weights(tiny_world: Path, tmp_path: Path) -> None:
+    from rcm_trainer.context import Context, fit
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "common.eval_every=2", "common.ema_decay=0.6"))
+    torch.manual_seed(0)
+    model = torch.nn.Linear(3, 1)
+    x = torch.randn(16, 3)
+    seen: list[torch.Tensor] = []
+
+    def score() -> dict:
+        seen.append(model.weight.detach().clone())
+        return {"spl": -float(model.weight.detach().abs().sum())}  # any score; the test checks which weights it saw
+
+    step = lambda _: (((model(x) - 1.0) ** 2).mean(), {})  # noqa: E731
+    fit(ctx, "avg", model, 0.1, 4, 100, step, score, "spl")
+    state = torch.load(tmp_path / "avg.state.pt", weights_only=True)
+    assert torch.equal(seen[-1], state["average"]["weight"])  # evaluations see the average...
+    assert not torch.allclose(state["average"]["weight"], state["model"]["weight"])  # ...not the trained weights
+    best = max(range(len(seen)), key=lambda i: -float(seen[i].abs().sum()))
+    assert torch.equal(model.weight, seen[best])  # and the kept best is an averaged state
+    res = fit(ctx, "avg", model, 0.1, 6, 100, step, score, "spl")  # resumes at 4 with the saved average
+    assert res.iterations == 6 and len(seen) == 3 + 1
+    resumed = torch.load(tmp_path / "avg.state.pt", weights_only=True)["average"]["weight"]
+    assert torch.equal(seen[-1], resumed)
+    ctx.cfg.common.ema_decay = 0.0
+    fit(ctx, "plain", model, 0.1, 2, 100, step, score, "spl")
+    ctx.cfg.common.ema_decay = 0.6
+    with pytest.raises(ValueError, match="plain.state.pt: saved without common.ema_decay"):
+        fit(ctx, "plain", model, 0.1, 4, 100, step, score, "spl")

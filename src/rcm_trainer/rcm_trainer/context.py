@@ -4,6 +4,7 @@ ranks, logging, model factories, evaluation and the generic fit loop (early stop
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -179,6 +180,45 @@ def broadcast_parameters(model: torch.nn.Module, world_size: int) -> None:
             dist.broadcast(p, 0)
 
 
+class WeightAverage:
+    """Exponential moving average of a model's floating-point weights (Polyak averaging). The decay
+    ramps up as min(decay, (1 + n) / (10 + n)) after n updates, so the average soon forgets where a
+    stage started; buffers that are not floating point are copied."""
+
+    def __init__(self, model: torch.nn.Module, decay: float) -> None:
+        if not 0.0 < decay < 1.0:
+            raise ValueError(f"common.ema_decay must lie in (0, 1), got {decay}")
+        self.decay, self.updates = decay, 0
+        self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        self.updates += 1
+        d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        for k, v in model.state_dict().items():
+            if v.is_floating_point():
+                self.shadow[k].mul_(d).add_(v.detach(), alpha=1 - d)
+            else:
+                self.shadow[k].copy_(v)
+
+    @contextlib.contextmanager
+    def swapped_in(self, model: torch.nn.Module) -> Iterator[None]:
+        """The averaged weights in `model` for the block; the trained weights back after it."""
+        trained = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        model.load_state_dict(self.shadow)
+        try:
+            yield
+        finally:
+            model.load_state_dict(trained)
+
+    def state(self) -> dict[str, torch.Tensor]:
+        return self.shadow
+
+    def load(self, shadow: dict[str, torch.Tensor], updates: int) -> None:
+        self.shadow = {k: v.clone() for k, v in shadow.items()}
+        self.updates = updates
+
+
 @dataclass
 class FitResult:
     best_score: float
@@ -193,13 +233,16 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
         score_key: str, higher_is_better: bool = True, clip: float = 40.0, weight_decay: float = 0.0) -> FitResult:
     """Generic loop: Adam steps on `step_loss(it)`, evaluation every `eval_every` iterations with
     early stopping on `score()[score_key]`, best weights restored at the end. The loop state is saved
-    at every evaluation (`<out>/<stage>.state.pt`) and resumed from when present."""
+    at every evaluation (`<out>/<stage>.state.pt`) and resumed from when present. With
+    `common.ema_decay` > 0 the evaluations, the kept best and the returned model use the running
+    average of the weights (`WeightAverage`) instead of the last step's."""
     c = ctx.cfg.common
     opt = ctx.optimizer(model, lr, weight_decay)
     broadcast_parameters(model, ctx.world_size)
     state_path = ctx.out / f"{stage}.state.pt"
     start, best, best_it, bad, history = 0, -math.inf if higher_is_better else math.inf, 0, 0, []
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    average = WeightAverage(model, c.ema_decay) if c.ema_decay != 0 else None
     if state_path.exists():
         saved = torch.load(state_path, map_location=ctx.device, weights_only=True)
         model.load_state_dict(saved["model"])
@@ -208,6 +251,10 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
             json.loads(saved["history"])
         best_state = saved["best_state"]
         torch.set_rng_state(saved["torch_rng"])
+        if average is not None:
+            if "average" not in saved:
+                raise ValueError(f"{state_path}: saved without common.ema_decay; resume with the same setting")
+            average.load(saved["average"], saved["iteration"])
     t0 = time.perf_counter()
     better = (lambda a, b: a > b) if higher_is_better else (lambda a, b: a < b)
     if score is not None and start == 0:  # the starting point competes too: a stage may only make it worse
@@ -226,20 +273,25 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
         sync_gradients(model, ctx.world_size)
         torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
         opt.step()
+        if average is not None:
+            average.update(model)
         rec = {"stage": stage, "iteration": it + 1, "loss": float(loss.detach()), **info}
         if score is not None and ((it + 1) % c.eval_every == 0 or it + 1 == iterations):
-            val = score()
+            with average.swapped_in(model) if average is not None else contextlib.nullcontext():
+                val = score()
+                scored_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
             rec.update({f"val_{k}": v for k, v in val.items()})
             if better(val[score_key], best):
                 best, best_it, bad = val[score_key], it + 1, 0
-                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+                best_state = scored_state
             else:
                 bad += 1
             history.append(rec)
             if ctx.is_main:
                 torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "iteration": it + 1,
                             "best": best, "best_it": best_it, "bad": bad, "history": json.dumps(history),
-                            "best_state": best_state, "torch_rng": torch.get_rng_state()}, state_path)
+                            "best_state": best_state, "torch_rng": torch.get_rng_state(),
+                            **({"average": average.state()} if average is not None else {})}, state_path)
         ctx.log(stage, rec)
         if bar is not None:
             bar.set_postfix(loss=f"{rec['loss']:.3f}", best=f"{best:.3f}" if math.isfinite(best) else "-")
@@ -250,6 +302,8 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
         bar.close()
     if score is not None:
         model.load_state_dict(best_state)
+    elif average is not None:
+        model.load_state_dict(average.state())
     return FitResult(float(best), best_it, it + 1, time.perf_counter() - t0, history)
 
 
