@@ -13,7 +13,7 @@ common:
   eval_every: 50
   select_split: val_unseen
   curve_splits: val_seen
-  ema_decay: 0.0
+  ema_decay: 0.995
   progress: true
 model:
   embedding_dim: 300

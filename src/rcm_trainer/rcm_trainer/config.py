@@ -38,8 +38,9 @@ class CommonConfig:
     eval_every: int = 50
     select_split: str = "val_unseen"  # early stopping / model selection split
     curve_splits: str = "val_seen"  # also evaluated at each evaluation, for the learning curves only (comma list)
-    # > 0: evaluate, select and return the running average of the weights (context.WeightAverage)
-    ema_decay: float = 0.0
+    # > 0: evaluate, select and return the running average of the weights (context.WeightAverage);
+    # 0.995 measured against the trained weights in the README ("Weight averaging"); 0 = off
+    ema_decay: float = 0.995
     progress: bool = True
 
 
