@@ -180,6 +180,11 @@ def broadcast_parameters(model: torch.nn.Module, world_size: int) -> None:
             dist.broadcast(p, 0)
 
 
+def copy_state(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A detached copy of a state dict (a kept best, a saved average)."""
+    return {k: v.detach().clone() for k, v in state.items()}
+
+
 class WeightAverage:
     """Exponential moving average of a model's floating-point weights (Polyak averaging). The decay
     ramps up as min(decay, (1 + n) / (10 + n)) after n updates, so the average soon forgets where a
@@ -189,7 +194,7 @@ class WeightAverage:
         if not 0.0 < decay < 1.0:
             raise ValueError(f"common.ema_decay must lie in (0, 1), got {decay}")
         self.decay, self.updates = decay, 0
-        self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        self.shadow = copy_state(model.state_dict())
 
     @torch.no_grad()
     def update(self, model: torch.nn.Module) -> None:
@@ -204,7 +209,7 @@ class WeightAverage:
     @contextlib.contextmanager
     def swapped_in(self, model: torch.nn.Module) -> Iterator[None]:
         """The averaged weights in `model` for the block; the trained weights back after it."""
-        trained = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        trained = copy_state(model.state_dict())
         model.load_state_dict(self.shadow)
         try:
             yield
@@ -215,7 +220,7 @@ class WeightAverage:
         return self.shadow
 
     def load(self, shadow: dict[str, torch.Tensor], updates: int) -> None:
-        self.shadow = {k: v.clone() for k, v in shadow.items()}
+        self.shadow = copy_state(shadow)
         self.updates = updates
 
 
@@ -241,7 +246,7 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
     broadcast_parameters(model, ctx.world_size)
     state_path = ctx.out / f"{stage}.state.pt"
     start, best, best_it, bad, history = 0, -math.inf if higher_is_better else math.inf, 0, 0, []
-    best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    best_state = copy_state(model.state_dict())
     average = WeightAverage(model, c.ema_decay) if c.ema_decay != 0 else None
     if state_path.exists():
         saved = torch.load(state_path, map_location=ctx.device, weights_only=True)
@@ -279,11 +284,10 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
         if score is not None and ((it + 1) % c.eval_every == 0 or it + 1 == iterations):
             with average.swapped_in(model) if average is not None else contextlib.nullcontext():
                 val = score()
-                scored_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
             rec.update({f"val_{k}": v for k, v in val.items()})
             if better(val[score_key], best):
                 best, best_it, bad = val[score_key], it + 1, 0
-                best_state = scored_state
+                best_state = copy_state(average.state() if average is not None else model.state_dict())
             else:
                 bad += 1
             history.append(rec)
