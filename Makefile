@@ -60,7 +60,7 @@ bench: world
 
 # The paper's tables on the default world (3 seeds; about an hour on 2 cores).
 results: world
-	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/default --seeds 0 1 2 --results results
+	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/v6 --seeds 0 1 2 --results results/v6 --set rl.iterations=600 --set rl.patience=100
 
 lint: install
 	$(BIN)/ruff check src tests bench tools
