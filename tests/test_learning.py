@@ -329,12 +329,16 @@ def test_resume_continues_from_the_saved_state(tiny_world: Path, tmp_path: Path)
 
     ctx = Context.create(small_config(tiny_world, tmp_path, "supervised.iterations=4", "common.eval_every=2",
                                       "supervised.patience=100"))
-    train_supervised(ctx, ctx.new_navigator(), "sl")
+    ran = train_supervised(ctx, ctx.new_navigator(), "sl")
     first = (tmp_path / "sl.log.jsonl").read_text().count('"loss"')
+    saved = torch.load(tmp_path / "sl.state.pt", weights_only=True)["seconds"]
+    assert ran.resumed_seconds == 0.0 and 0.0 < saved <= ran.seconds
     ctx.cfg.supervised.iterations = 6
     res = train_supervised(ctx, ctx.new_navigator(), "sl")
     lines = (tmp_path / "sl.log.jsonl").read_text().count('"loss"')
     assert first == 4 and lines == 6 and res.iterations == 6  # two more, not six again
+    # the stage's seconds count the first invocation's too
+    assert res.resumed_seconds == pytest.approx(saved) and res.seconds > saved
     again = train_supervised(ctx, ctx.new_navigator(), "sl")  # a finished stage resumes as finished
     assert again.iterations == 6 and (tmp_path / "sl.log.jsonl").read_text().count('"loss"') == 6
 
@@ -446,6 +450,13 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
                                                            "paths_one_trajectory")), (row, figures)
     main(argv)  # resumes: every seed from its summary.json
     assert (tmp_path / "results" / "tables.md").read_text() == first
+    # without its summary a seed loads its stages from their checkpoints, which keep their seconds
+    before = tables["per_seed"][0]["timings"]
+    (tmp_path / "runs" / "seed0" / "summary.json").unlink()
+    main(argv)
+    again = json.loads((tmp_path / "runs" / "seed0" / "summary.json").read_text())["timings"]
+    for stage in ("critic pre-training", "sl_rcm", "sl_seq2seq", "rl_rcm", "sil_unseen_test"):
+        assert again[stage] == pytest.approx(before[stage]) and before[stage] > 0, stage
 
 
 def test_the_quick_schedule_shortens_every_stage_and_yields_to_set(capsys: pytest.CaptureFixture) -> None:

@@ -229,8 +229,9 @@ class FitResult:
     best_score: float
     best_iteration: int
     iterations: int
-    seconds: float
+    seconds: float  # over every invocation: this one's plus `resumed_seconds`
     history: list[dict]
+    resumed_seconds: float = 0.0  # spent in earlier invocations, up to the state this one resumed from
 
 
 def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations: int, patience: int,
@@ -238,7 +239,8 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
         score_key: str, higher_is_better: bool = True, clip: float = 40.0, weight_decay: float = 0.0) -> FitResult:
     """Generic loop: Adam steps on `step_loss(it)`, evaluation every `eval_every` iterations with
     early stopping on `score()[score_key]`, best weights restored at the end. The loop state is saved
-    at every evaluation (`<out>/<stage>.state.pt`) and resumed from when present. With
+    at every evaluation (`<out>/<stage>.state.pt`, with the seconds spent so far) and resumed from
+    when present. With
     `common.ema_decay` > 0 the evaluations, the kept best and the returned model use the running
     average of the weights (`WeightAverage`) instead of the last step's."""
     c = ctx.cfg.common
@@ -246,6 +248,7 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
     broadcast_parameters(model, ctx.world_size)
     state_path = ctx.out / f"{stage}.state.pt"
     start, best, best_it, bad, history = 0, -math.inf if higher_is_better else math.inf, 0, 0, []
+    earlier = 0.0  # seconds of earlier invocations (a state saved before this was recorded counts 0)
     best_state = copy_state(model.state_dict())
     average = WeightAverage(model, c.ema_decay) if c.ema_decay != 0 else None
     if state_path.exists():
@@ -256,6 +259,7 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
             json.loads(saved["history"])
         best_state = saved["best_state"]
         torch.set_rng_state(saved["torch_rng"])
+        earlier = float(saved.get("seconds", 0.0))
         if average is not None:
             if "average" not in saved:
                 raise ValueError(f"{state_path}: saved without common.ema_decay; resume with the same setting")
@@ -295,6 +299,7 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
                 torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "iteration": it + 1,
                             "best": best, "best_it": best_it, "bad": bad, "history": json.dumps(history),
                             "best_state": best_state, "torch_rng": torch.get_rng_state(),
+                            "seconds": earlier + time.perf_counter() - t0,
                             **({"average": average.state()} if average is not None else {})}, state_path)
         ctx.log(stage, rec)
         if bar is not None:
@@ -308,7 +313,7 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
         model.load_state_dict(best_state)
     elif average is not None:
         model.load_state_dict(average.state())
-    return FitResult(float(best), best_it, it + 1, time.perf_counter() - t0, history)
+    return FitResult(float(best), best_it, it + 1, earlier + time.perf_counter() - t0, history, earlier)
 
 
 def _progress(ctx: Context, stage: str, total: int, start: int):

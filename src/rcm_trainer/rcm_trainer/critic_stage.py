@@ -141,4 +141,4 @@ def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | 
         p.requires_grad_(False)  # frozen from here on
     critic.eval()
     return critic, {"val_seen_perplexity": result.best_score, "iterations": result.iterations,
-                    "seconds": result.seconds}
+                    "seconds": result.seconds, "resumed_seconds": result.resumed_seconds}

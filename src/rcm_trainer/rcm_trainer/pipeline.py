@@ -18,13 +18,14 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from rcm_core.checkpoint import read_checkpoint
 from rcm_core.metrics import evaluate, parse_results
 from rcm_world.baselines import run_random_walker
 
 from .augment import augmented_episodes
 from .beam_eval import beam_search
 from .config import TrainConfig
-from .context import Context
+from .context import Context, FitResult
 from .critic_check import critic_separation
 from .critic_stage import pretrain_critic
 from .language_use import language_use, navigator_walker
@@ -40,6 +41,10 @@ COMPARISON_ROWS = ("Random", "seq2seq", "Speaker-Follower", "+ beam search", "RC
                    "RCM + SIL (unseen)")
 
 
+def _resumed(result: FitResult) -> float:
+    return result.resumed_seconds
+
+
 def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=print) -> dict:
     summary = base_out / f"seed{seed}" / "summary.json"
     if summary.exists():
@@ -53,37 +58,50 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
     rows: dict[str, dict] = {}
     info: dict[str, dict] = {}
 
-    def timed(name: str, fn):
+    def timed(name: str, fn, resumed=lambda out: 0.0):
+        """Run fn and record its seconds under `name`, plus `resumed(out)`: what the stage spent in an
+        earlier, interrupted invocation before this one resumed it from its state file."""
         t = time.perf_counter()
         out = fn()
-        timings[name] = time.perf_counter() - t
+        timings[name] = time.perf_counter() - t + resumed(out)
         log(f"[seed {seed}] {name}: {timings[name]:.0f} s")
         return out
+
+    def finished_earlier(name: str, path: Path, kind: str) -> None:
+        """A stage loaded from its checkpoint keeps the seconds recorded in it (none before they were)."""
+        seconds = read_checkpoint(path, kind)["extra"].get("seconds")
+        if isinstance(seconds, (int, float)):
+            timings[name] = float(seconds)
+            log(f"[seed {seed}] {name}: loaded from {path} ({seconds:.0f} s when it ran)")
 
     def navigator(name: str, build):
         path = ctx.out / f"{name}.pt"
         if path.exists():
+            finished_earlier(name, path, "navigator")
             return ctx.load_navigator(path)
         model = build()
-        ctx.save(path, "navigator", model, {"stage": name, "seed": seed})
+        ctx.save(path, "navigator", model, {"stage": name, "seed": seed, "seconds": timings.get(name)})
         return model
 
     critic_path = ctx.out / "critic.pt"
     if critic_path.exists():
+        finished_earlier("critic pre-training", critic_path, "critic")
         critic = ctx.load_critic(critic_path)
         critic.eval()
         for p in critic.parameters():
             p.requires_grad_(False)
     else:
-        critic, info["critic"] = timed("critic pre-training", lambda: pretrain_critic(ctx))
-        ctx.save(critic_path, "critic", critic, {"stage": "critic", "seed": seed})
+        critic, info["critic"] = timed("critic pre-training", lambda: pretrain_critic(ctx),
+                                       lambda out: out[1]["resumed_seconds"])
+        ctx.save(critic_path, "critic", critic, {"stage": "critic", "seed": seed,
+                                                 "seconds": timings["critic pre-training"]})
     aug = timed("speaker augmentation", lambda: augmented_episodes(ctx, critic))
     info["augment"] = {"instructions": len(aug), "examples": [e.instruction for e in aug[:3]]}
 
     def sl(name: str, cross_modal: bool, extra):
         def build():
             m = ctx.new_navigator(cross_modal)
-            info[name] = vars(timed(name, lambda: train_supervised(ctx, m, name, extra)))
+            info[name] = vars(timed(name, lambda: train_supervised(ctx, m, name, extra), _resumed))
             return m
         return navigator(name, build)
 
@@ -93,7 +111,7 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
             saved = ctx.cfg.rl
             ctx.cfg.rl = replace(saved, **switches)
             try:
-                info[name] = vars(timed(name, lambda: train_rl(ctx, m, critic, name, aug)))
+                info[name] = vars(timed(name, lambda: train_rl(ctx, m, critic, name, aug), _resumed))
             finally:
                 ctx.cfg.rl = saved
             return m
@@ -102,7 +120,8 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
     def sil(name: str, init, split: str):
         def build():
             m = copy.deepcopy(init)
-            result, explored = timed(name, lambda: train_sil(ctx, m, critic, name, split))
+            result, explored = timed(name, lambda: train_sil(ctx, m, critic, name, split),
+                                     lambda out: _resumed(out[0]))
             info[name] = {**vars(result), **explored}
             return m
         return navigator(name, build)

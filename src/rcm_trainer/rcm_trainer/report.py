@@ -149,7 +149,8 @@ def write_tables(seeds: list[dict], out: Path, commands: list[str]) -> dict:
                          + ("" if start is None else f" (from {100 * start:.1f})"))
         text.append(f"| {stage} | " + " | ".join(cells) + " |")
     text += ["", "## Wall time of each stage (s)", "",
-             "'-': the stage ran in an earlier, interrupted invocation and was loaded from its checkpoint.", "",
+             "A stage resumed from its state file also counts the interrupted run's seconds up to its last "
+             "saved evaluation; '-': loaded from a checkpoint written before checkpoints stored stage times.", "",
              "| stage | " + " | ".join(f"seed {s['seed']}" for s in seeds) + " |", "|---|" + "---|" * len(seeds)]
     stages = list(dict.fromkeys(k for s in seeds for k in s["timings"] if not k.startswith("eval ")))
 

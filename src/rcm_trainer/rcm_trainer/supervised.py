@@ -68,4 +68,4 @@ def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Epi
     history = main.history + [{**h, "iteration": main.best_iteration + h["iteration"]} for h in tail.history]
     best_it = main.best_iteration + tail.best_iteration
     return FitResult(tail.best_score, best_it, main.iterations + tail.iterations, main.seconds + tail.seconds,
-                     history)
+                     history, main.resumed_seconds + tail.resumed_seconds)
