@@ -113,12 +113,16 @@ class Context:
         return MatchingCritic(cfg).to(self.device)
 
     def load_navigator(self, path: Path) -> Navigator:
-        model, _, _ = load_model(path, "navigator", Navigator, NavigatorConfig, self.dataset.feature_dim, self.vocab)
-        return model.to(self.device)
+        return self.load_with_extra(path, "navigator")[0]
 
     def load_critic(self, path: Path) -> MatchingCritic:
-        model, _, _ = load_model(path, "critic", MatchingCritic, CriticConfig, self.dataset.feature_dim, self.vocab)
-        return model.to(self.device)
+        return self.load_with_extra(path, "critic")[0]
+
+    def load_with_extra(self, path: Path, kind: str) -> tuple[torch.nn.Module, dict]:
+        """The navigator or critic in `path`, on this device, and the `extra` fields saved with it."""
+        factory, config = (Navigator, NavigatorConfig) if kind == "navigator" else (MatchingCritic, CriticConfig)
+        model, _, blob = load_model(path, kind, factory, config, self.dataset.feature_dim, self.vocab)
+        return model.to(self.device), blob.get("extra") or {}
 
     def save(self, path: Path, kind: str, model: torch.nn.Module, extra: dict | None = None) -> None:
         if self.is_main:

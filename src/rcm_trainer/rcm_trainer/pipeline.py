@@ -18,7 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from rcm_core.checkpoint import read_checkpoint
+import torch
 from rcm_core.metrics import evaluate, parse_results
 from rcm_world.baselines import run_random_walker
 
@@ -67,26 +67,26 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
         log(f"[seed {seed}] {name}: {timings[name]:.0f} s")
         return out
 
-    def finished_earlier(name: str, path: Path, kind: str) -> None:
+    def finished_earlier(name: str, path: Path, kind: str) -> torch.nn.Module:
         """A stage loaded from its checkpoint keeps the seconds recorded in it (none before they were)."""
-        seconds = read_checkpoint(path, kind)["extra"].get("seconds")
+        model, extra = ctx.load_with_extra(path, kind)
+        seconds = extra.get("seconds")
         if isinstance(seconds, (int, float)):
             timings[name] = float(seconds)
             log(f"[seed {seed}] {name}: loaded from {path} ({seconds:.0f} s when it ran)")
+        return model
 
     def navigator(name: str, build):
         path = ctx.out / f"{name}.pt"
         if path.exists():
-            finished_earlier(name, path, "navigator")
-            return ctx.load_navigator(path)
+            return finished_earlier(name, path, "navigator")
         model = build()
         ctx.save(path, "navigator", model, {"stage": name, "seed": seed, "seconds": timings.get(name)})
         return model
 
     critic_path = ctx.out / "critic.pt"
     if critic_path.exists():
-        finished_earlier("critic pre-training", critic_path, "critic")
-        critic = ctx.load_critic(critic_path)
+        critic = finished_earlier("critic pre-training", critic_path, "critic")
         critic.eval()
         for p in critic.parameters():
             p.requires_grad_(False)
