@@ -636,8 +636,53 @@ def test_sil_selection_compares_the_critics_pick_with_greedy(tiny_world: Path, t
     assert sel["episodes"] == len(ctx.dataset.splits["val_unseen"])
     assert sel["sr_oracle"] >= max(sel["sr_critic_pick"], sel["sr_sample"])  # any of the samples succeeds
     assert 0.0 <= sel["sr_critic_pick"] <= 1.0 and 0.0 <= sel["sr_sample"] <= 1.0
+    mixed = sel["sr_pick_by_speaker_weight"]
+    assert mixed["1.0"] == pytest.approx(sel["sr_critic_pick"])  # lambda 1 is the critic alone: SIL's pick
+    assert all(0.0 <= sr <= sel["sr_oracle"] for sr in mixed.values())
     one = sil_selection(ctx, nav, critic, "val_unseen", samples=1)
     assert one["sr_critic_pick"] == one["sr_sample"] == one["sr_oracle"] and one["instructions_with_both"] == 0
+    assert set(one["sr_pick_by_speaker_weight"].values()) == {one["sr_sample"]}
+
+
+def test_sil_keeps_the_trajectory_the_reranking_puts_first() -> None:
+    from rcm_core.rollout import Rollout
+    from rcm_trainer.sil import picks
+
+    # two instructions, three samples each: per trajectory R_intr, summed log pi and |X|
+    r_intr = np.array([0.5, 0.2, 0.4, 0.1, 0.3, 0.6])
+    steps_logp = [torch.tensor([-0.1, -1.0, -0.2, -0.1, -2.0, -0.5]), torch.tensor([-0.1, -1.0, -0.2, 0.0, -2.0, -0.5])]
+    ro = Rollout(log_prob=steps_logp, active=[np.ones(6, bool), np.array([1, 1, 1, 0, 1, 1], bool)])
+    words = np.array([4, 4, 4, 2, 2, 2])
+    assert picks(words, ro, r_intr, 3, 1.0).tolist() == [0, 2]  # the best R_intr, as the paper keeps
+    assert picks(words, ro, r_intr, 3, 0.0).tolist() == [0, 0]  # the most probable: -0.1 (one step) leads
+    # lambda 0.5: 0.5 * 4 log R + 0.5 log pi -> [-1.49, -4.22, -2.03] and [-2.35, -3.20, -1.01]
+    assert picks(words, ro, r_intr, 3, 0.5).tolist() == [0, 2]
+    assert picks(words, ro, r_intr, 3, 0.9).tolist() == [0, 2]
+    r_close = np.array([0.5, 0.52, 0.1, 0.3, 0.3, 0.3])  # the policy decides when the critic hardly does
+    assert picks(words, ro, r_close, 3, 1.0).tolist() == [1, 0] and picks(words, ro, r_close, 3, 0.5).tolist() == [0, 0]
+
+
+def test_sampling_temperature_sharpens_towards_greedy_and_is_checked(tiny_world: Path, tiny_models: dict,
+                                                                     tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+
+    from rcm_trainer.config import load_config
+
+    ctx = Context.create(small_config(tiny_world, tmp_path))
+    agent = ctx.agent(ctx.load_navigator(tiny_models["navigator"]))
+    agent.policy.eval()
+    eps = ctx.dataset.splits["val_unseen"]
+    with torch.no_grad():
+        greedy = agent.rollout(ctx.env, eps, "greedy").action_sequences()
+        cold = agent.rollout(ctx.env, eps, "sample", generator=torch.Generator().manual_seed(0),
+                             temperature=1e-4).action_sequences()
+        warm = agent.rollout(ctx.env, eps, "sample", generator=torch.Generator().manual_seed(0)).action_sequences()
+    assert cold == greedy and warm != greedy
+    with pytest.raises(ValueError, match="temperature"):
+        agent.rollout(ctx.env, eps, "sample", temperature=0.0)
+    for bad, key in (("sil.temperature=0", "sil.temperature"), ("sil.speaker_weight=1.5", "sil.speaker_weight")):
+        with pytest.raises(ValueError, match=key):
+            load_config(sets=[bad])
 
 
 def test_an_unknown_split_is_one_line_naming_it_before_anything_runs(tiny_world: Path, tiny_models: dict,

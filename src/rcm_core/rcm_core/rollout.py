@@ -116,15 +116,18 @@ class NavigatorAgent:
 
     def rollout(self, env: PanoramicEnv, episodes: list, mode: str = "greedy",
                 replay: list[list[int]] | None = None, generator: torch.Generator | None = None,
-                record_critic: bool = False) -> Rollout:
+                record_critic: bool = False, temperature: float = 1.0) -> Rollout:
         """Run `episodes` to their end; the forward pass runs in `precision` (backward outside it).
         Greedy and sampled rollouts decide step by step and drop finished episodes from the batch the
-        navigator runs on; teacher forcing and replay decide all steps at once."""
+        navigator runs on; teacher forcing and replay decide all steps at once. A sampled rollout draws
+        from softmax(logits / `temperature`); what it records is log pi of the policy itself."""
+        if not temperature > 0:
+            raise ValueError(f"temperature must be > 0, got {temperature}")
         with autocast(self.device, self.precision):
-            return self._rollout(env, episodes, mode, replay, generator, record_critic)
+            return self._rollout(env, episodes, mode, replay, generator, record_critic, temperature)
 
     def _rollout(self, env: PanoramicEnv, episodes: list, mode: str, replay: list[list[int]] | None,
-                 generator: torch.Generator | None, record_critic: bool) -> Rollout:
+                 generator: torch.Generator | None, record_critic: bool, temperature: float = 1.0) -> Rollout:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
         if mode in ("teacher", "replay"):
@@ -155,7 +158,8 @@ class NavigatorAgent:
             logits, state = self.policy.step(instruction, *sub, prev, state, weights)
             logp = torch.log_softmax(logits, 1)
             if mode == "sample":
-                choice = torch.multinomial(logp.exp(), 1, generator=generator).squeeze(1)
+                draw = logp.exp() if temperature == 1.0 else torch.softmax(logits.float() / temperature, 1)
+                choice = torch.multinomial(draw, 1, generator=generator).squeeze(1)
             else:
                 choice = logits.argmax(1)
             taken = logp.gather(1, choice[:, None]).squeeze(1)

@@ -67,6 +67,8 @@ sil:
   samples: 10
   explore_split: train
   explore_limit: 384
+  speaker_weight: 1.0
+  temperature: 1.0
   patience: 4
   weight_decay: 0.0005
 inference:

@@ -199,10 +199,13 @@ def _run(args: argparse.Namespace, cfg) -> int:
         if args.plot:
             from .plots import critic_roc
             critic_roc(check, args.plot)
-        sil = sil_selection(ctx, navigator, critic, args.split, ctx.cfg.sil.samples, ctx.cfg.common.seed)
+        sil = sil_selection(ctx, navigator, critic, args.split, ctx.cfg.sil.samples, ctx.cfg.common.seed,
+                            temperature=ctx.cfg.sil.temperature)
         print(f"{args.split}: SR greedy {100 * sil['sr_greedy']:.1f} %, one sample {100 * sil['sr_sample']:.1f} %, "
               f"the sample of {sil['samples']} with the best R_intr (SIL's pick) {100 * sil['sr_critic_pick']:.1f} %, "
               f"any of them {100 * sil['sr_oracle']:.1f} %; within-instruction AUC {sil['auc_within']:.3f}")
+        mixed = ", ".join(f"{w} {100 * sr:.1f} %" for w, sr in sil["sr_pick_by_speaker_weight"].items())
+        print(f"{args.split}: SR of the sample kept by lambda log p_critic + (1 - lambda) log pi, by lambda: {mixed}")
         grounding = grounding_gain(ctx, critic, args.split)
         words = ", ".join(f"{w} {g:+.2f}" for w, g in grounding["largest"])
         least = ", ".join(f"{w} {g:+.2f}" for w, g in grounding["smallest"])

@@ -129,6 +129,10 @@ class SILConfig:
     samples: int = 10  # trajectories sampled per instruction
     explore_split: str = "train"  # "train" = SIL (train); val_unseen / test = SIL (unseen)
     explore_limit: int = 384  # instructions explored (0 = all of the split)
+    # lambda of the kept trajectory's ranking, lambda log p_critic + (1 - lambda) log pi: 1 = the paper
+    # (the best R_intr); below 1 a deviation, beam search's re-ranking (sil.py)
+    speaker_weight: float = 1.0
+    temperature: float = 1.0  # exploration samples from softmax(logits / T): 1 = the policy (the paper)
     patience: int = 4
     weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
 
@@ -213,4 +217,13 @@ def load_config(path: Path | None = None, sets: list[str] | None = None, schedul
             data = yaml.safe_load(Path(path).read_text()) or {}
         except (OSError, yaml.YAMLError) as e:
             raise ValueError(f"{path}: cannot read the config ({e})") from None
-    return apply_overrides(cfg, data, sets, source=str(path) if path else "--set")
+    return check_ranges(apply_overrides(cfg, data, sets, source=str(path) if path else "--set"))
+
+
+def check_ranges(cfg: TrainConfig) -> TrainConfig:
+    """Values that would fail only deep inside a stage fail here, naming the key."""
+    if not cfg.sil.temperature > 0:
+        raise ValueError(f"sil.temperature must be > 0, got {cfg.sil.temperature}")
+    if not 0.0 <= cfg.sil.speaker_weight <= 1.0:
+        raise ValueError(f"sil.speaker_weight must be in [0, 1], got {cfg.sil.speaker_weight}")
+    return cfg

@@ -25,7 +25,10 @@ not on room or object names.
 `sil_selection` asks what Self-Supervised Imitation needs: of the `samples` trajectories sampled per
 instruction, does the one with the best R_intr (the one SIL keeps) succeed more often than the
 greedy trajectory the policy already walks? There the instruction is the same for every candidate,
-so only the path decides the ranking. It reads the goals, so it is a diagnostic only.
+so only the path decides the ranking. `sr_pick_by_speaker_weight` is the SR of the trajectory kept
+when the critic's log-likelihood is mixed with the policy's own, lambda log p_critic + (1 - lambda)
+log pi (`sil.speaker_weight`; 1 = the critic alone, 0 = the most probable sample). It reads the
+goals, so it is a diagnostic only.
 """
 
 from __future__ import annotations
@@ -38,10 +41,11 @@ from rcm_core.model import Navigator
 
 from .context import Context
 from .critic_stage import teacher_trajectories, token_batch
-from .sil import sampled_and_scored
+from .sil import instruction_lengths, picks, sampled_and_scored
 
 ALTERNATIVES = 4  # other trajectories of the same house each instruction is also scored under
 MIN_WORD_COUNT = 20  # tokens a word needs in the split before grounding_gain ranks it
+SPEAKER_WEIGHTS = (1.0, 0.95, 0.9, 0.75, 0.5, 0.0)  # the lambdas sil_selection compares
 
 
 def roc_auc(scores: np.ndarray, positive: np.ndarray) -> float:
@@ -170,10 +174,12 @@ def grounding_gain(ctx: Context, critic: MatchingCritic, split: str, top: int = 
 
 @torch.no_grad()
 def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, split: str, samples: int = 10,
-                  seed: int = 0) -> dict:
+                  seed: int = 0, speaker_weights: tuple[float, ...] = SPEAKER_WEIGHTS,
+                  temperature: float = 1.0) -> dict:
     """SR on `split` of the greedy trajectory, of one sampled trajectory, of the sample with the best
-    R_intr (SIL's pick), and of the best sample (an oracle: any of them succeeds); and the mean over
-    instructions with both outcomes among their samples of the within-instruction ROC AUC of R_intr."""
+    R_intr (SIL's pick), of the sample kept at each lambda in `speaker_weights`, and of the best sample
+    (an oracle: any of them succeeds); and the mean over instructions with both outcomes among their
+    samples of the within-instruction ROC AUC of R_intr. Samples are drawn at `temperature`."""
     greedy, _ = ctx.evaluate_navigator(navigator, split)
     episodes = ctx.dataset.splits[split]
     was = navigator.training
@@ -181,13 +187,22 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
     gen = torch.Generator().manual_seed(seed)
     per_batch = max(1, EVAL_CHUNK // samples) * samples
     ok, score = [], []
-    for _, ro, scores in sampled_and_scored(ctx, ctx.agent(navigator), critic, episodes, samples, gen, per_batch):
-        ok.append(ro.final_distance <= SUCCESS_DISTANCE)
+    kept: dict[float, list[np.ndarray]] = {w: [] for w in speaker_weights}
+    for chunk, ro, scores in sampled_and_scored(ctx, ctx.agent(navigator), critic, episodes, samples, gen, per_batch,
+                                                temperature):
+        success = ro.final_distance <= SUCCESS_DISTANCE
+        ok.append(success)
         score.append(scores.astype(float))
+        words = instruction_lengths(ctx, chunk)
+        for w in speaker_weights:
+            kept[w].append(success.reshape(-1, samples)[np.arange(len(chunk) // samples),
+                                                        picks(words, ro, scores, samples, w)])
     navigator.train(was)
     ok, score = np.concatenate(ok).reshape(-1, samples), np.concatenate(score).reshape(-1, samples)
     pick = ok[np.arange(len(ok)), score.argmax(1)]
     mixed = [roc_auc(score[i], ok[i]) for i in range(len(ok)) if 0 < ok[i].sum() < samples]
-    return {"split": split, "episodes": len(ok), "samples": samples, "sr_greedy": float(greedy["success"]),
+    return {"split": split, "episodes": len(ok), "samples": samples, "temperature": temperature,
+            "sr_greedy": float(greedy["success"]),
             "sr_sample": float(ok.mean()), "sr_critic_pick": float(pick.mean()), "sr_oracle": float(ok.any(1).mean()),
+            "sr_pick_by_speaker_weight": {str(w): float(np.concatenate(v).mean()) for w, v in kept.items()},
             "instructions_with_both": len(mixed), "auc_within": float(np.mean(mixed)) if mixed else float("nan")}

@@ -2,9 +2,13 @@
 
 Exploration: for each instruction of the exploration split, sample `samples` (10) trajectories with
 the current policy, score each with the frozen matching critic, and keep
-argmax_tau V_beta(X, tau) in a replay buffer. The exploration sees only what an agent without
-demonstrations has: the scan, the start viewpoint, the initial heading and the instruction. Episodes
-are stripped of their paths and goals before they reach the environment (`goal_free`).
+argmax_tau V_beta(X, tau) in a replay buffer. With `sil.speaker_weight` lambda < 1 (a deviation;
+1 = the paper) the kept trajectory is instead the one beam search would re-rank first,
+argmax lambda log p_critic(X | tau) + (1 - lambda) log pi(tau | X), with the same `rerank`;
+with `sil.temperature` T != 1 (a deviation) the samples are drawn from softmax(logits / T).
+The exploration sees only what an agent without demonstrations has: the scan, the start viewpoint,
+the initial heading and the instruction. Episodes are stripped of their paths and goals before
+they reach the environment (`goal_free`).
 Fine-tuning: L_sil = -R_intr log pi(a^_t | s_t) on the stored actions (lr 1e-5).
 SIL (train) explores train instructions and stops early on the selection split; SIL (unseen) explores
 val_unseen or test instructions and runs a fixed number of iterations, since model selection on the
@@ -18,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from rcm_core.beam_search import rerank
 from rcm_core.critic import MatchingCritic
 from rcm_core.dataset import Episode
 from rcm_core.model import Navigator
@@ -40,30 +45,48 @@ def goal_free(e: Episode) -> Episode:
 
 
 def sampled_and_scored(ctx: Context, agent: NavigatorAgent, critic: MatchingCritic, episodes: list[Episode],
-                       samples: int, generator: torch.Generator, per_batch: int
+                       samples: int, generator: torch.Generator, per_batch: int, temperature: float = 1.0
                        ) -> Iterator[tuple[list[Episode], Rollout, np.ndarray]]:
-    """SIL's exploration walk: each episode `samples` times in a row, sampled from the policy in chunks
-    of `per_batch` episodes (a multiple of `samples`): (chunk, its rollout, R_intr of each trajectory)."""
+    """SIL's exploration walk: each episode `samples` times in a row, sampled from the policy (at
+    `temperature`) in chunks of `per_batch` episodes (a multiple of `samples`): (chunk, its rollout,
+    R_intr of each trajectory)."""
     repeated = [e for e in episodes for _ in range(samples)]
     for i in range(0, len(repeated), per_batch):
         chunk = repeated[i:i + per_batch]
-        ro = agent.rollout(ctx.env, chunk, "sample", generator=generator, record_critic=True)
+        ro = agent.rollout(ctx.env, chunk, "sample", generator=generator, record_critic=True,
+                           temperature=temperature)
         yield chunk, ro, critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in chunk]).cpu().numpy()
+
+
+def picks(words: np.ndarray, ro: Rollout, r_intr: np.ndarray, samples: int, speaker_weight: float) -> np.ndarray:
+    """For each group of `samples` consecutive trajectories of one instruction, the index (within the
+    group) of the one kept: `rerank` of log p_critic(X | tau) = |X| log R_intr (|X| = `words`, the
+    instruction's token counts) against log pi(tau | X), the summed log-probabilities of the actions."""
+    speaker = np.maximum(words, 1) * np.log(np.maximum(np.asarray(r_intr, np.float64), 1e-300))
+    follower = (torch.stack(ro.log_prob).float() * ro.active_mask()).sum(0).cpu().numpy()
+    return np.array([rerank(follower[i:i + samples], speaker[i:i + samples], speaker_weight)
+                     for i in range(0, len(speaker), samples)], dtype=np.int64)
+
+
+def instruction_lengths(ctx: Context, episodes: list[Episode]) -> np.ndarray:
+    """|X|: the token count of each episode's instruction as the critic scores it."""
+    return ctx.vocab.batch([e.instruction for e in episodes])[1]
 
 
 @torch.no_grad()
 def explore(ctx: Context, model: Navigator, critic: MatchingCritic, episodes: list[Episode], samples: int,
-            seed: int) -> dict[str, BufferEntry]:
+            seed: int, speaker_weight: float = 1.0, temperature: float = 1.0) -> dict[str, BufferEntry]:
     agent = ctx.agent(model)
     free = [goal_free(e) for e in episodes]
     gen = torch.Generator().manual_seed(seed)
     model.eval()  # sampling from the policy itself, without dropout noise
     buffer: dict[str, BufferEntry] = {}
     per_batch = max(1, ctx.cfg.common.batch_size // samples) * samples
-    for chunk, ro, scores in sampled_and_scored(ctx, agent, critic, free, samples, gen, per_batch):
-        for e, acts, s in zip(chunk, ro.action_sequences(), scores):
-            if e.instr_id not in buffer or s > buffer[e.instr_id].score:
-                buffer[e.instr_id] = BufferEntry(e, tuple(acts), float(s))
+    for chunk, ro, scores in sampled_and_scored(ctx, agent, critic, free, samples, gen, per_batch, temperature):
+        acts = ro.action_sequences()
+        for g, k in enumerate(picks(instruction_lengths(ctx, chunk), ro, scores, samples, speaker_weight)):
+            i = g * samples + int(k)  # an instruction's samples are consecutive within one chunk
+            buffer[chunk[i].instr_id] = BufferEntry(chunk[i], tuple(acts[i]), float(scores[i]))
     model.train()
     return buffer
 
@@ -81,7 +104,8 @@ def train_sil(ctx: Context, model: Navigator, critic: MatchingCritic, stage: str
     if cfg.explore_limit and len(episodes) > cfg.explore_limit:
         pick = ctx.rng(stage).choice(len(episodes), cfg.explore_limit, replace=False)
         episodes = [episodes[int(i)] for i in sorted(pick)]
-    buffer = explore(ctx, model, critic, episodes, cfg.samples, ctx.cfg.common.seed)
+    buffer = explore(ctx, model, critic, episodes, cfg.samples, ctx.cfg.common.seed, cfg.speaker_weight,
+                     cfg.temperature)
     entries = list(buffer.values())
     scores = np.array([b.score for b in entries])
     info = {"explored": len(entries), "mean_best_r_intr": float(scores.mean()) if len(scores) else 0.0}
