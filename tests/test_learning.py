@@ -20,7 +20,7 @@ from rcm_core.critic import CriticConfig, MatchingCritic, SpeakerMemory
 from rcm_core.model import Attention, Navigator, NavigatorConfig
 from rcm_core.rollout import Rollout
 from rcm_core.vocabulary import EOS, PAD, UNK, Vocabulary, load_glove, tokenize
-from rcm_trainer.reinforce import advantages, discounted_returns, extrinsic_rewards, reinforce_loss
+from rcm_trainer.reinforce import advantages, discounted_returns, extrinsic_rewards, reinforce_loss, returns
 
 from rcm_trainer.config import RLConfig, load_config
 
@@ -67,6 +67,45 @@ def test_advantage_mixes_intrinsic_reward_and_baseline() -> None:
     active = np.stack(ro.active)
     np.testing.assert_allclose(norm, base / base[active].std())
     assert norm[active].std() == pytest.approx(1.0) and (norm[~active] == 0).all()
+
+
+def test_a_learned_value_replaces_the_batch_mean_and_learns_the_returns() -> None:
+    from rcm_trainer.reinforce import ValueBaseline, value_step
+
+    ro = _rollout([[6, 7], [4, 8], [5, 8]], [2, 8], [[True, True], [True, False], [True, False]])
+    r_intr = np.array([0.5, 0.1])
+    cfg = RLConfig(baseline=True)
+    values = np.array([[1.0, -2.0], [0.5, 9.0], [3.0, 9.0]])  # V(s_t); inactive steps must not count
+    a = advantages(ro, r_intr, cfg, values)
+    np.testing.assert_allclose(a, (returns(ro, r_intr, cfg) - values) * np.stack(ro.active))
+    # V regressed on fixed returns from fixed states: the squared error falls and V approaches R_t
+    torch.manual_seed(0)
+    ro.states = [torch.randn(2, 8) for _ in range(3)]
+    value = ValueBaseline(8)
+    opt = torch.optim.Adam(value.parameters(), lr=1e-2)
+    target = returns(ro, r_intr, cfg)
+    first = value_step(value, opt, ro, target)[1]
+    for _ in range(300):
+        v, last = value_step(value, opt, ro, target)
+    assert last < 0.01 * first
+    active = np.stack(ro.active)
+    np.testing.assert_allclose(v[active], target[active], atol=0.05)
+    assert (v[~active] == 0).all()
+
+
+def test_rl_with_the_value_baseline_trains_on_the_tiny_world(tiny_world: Path, tiny_models: dict,
+                                                            tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.reinforce import train_rl
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "rl.iterations=6", "rl.value_baseline=true",
+                                      "common.eval_every=3"))
+    nav, critic = ctx.load_navigator(tiny_models["navigator"]), ctx.load_critic(tiny_models["critic"])
+    result = train_rl(ctx, nav, critic, "rl_value")
+    assert result.iterations == 6
+    logged = [json.loads(line) for line in (tmp_path / "rl_value.log.jsonl").read_text().splitlines()]
+    losses = [r["value_loss"] for r in logged if "value_loss" in r]
+    assert len(losses) == 6 and all(math.isfinite(v) and v > 0 for v in losses)
 
 
 def test_reinforce_loss_is_minus_advantage_times_log_prob() -> None:

@@ -71,6 +71,7 @@ class Rollout:
     final_distance: np.ndarray | None = None
     critic_panoramas: list[torch.Tensor] = field(default_factory=list)  # [B, 36, D+128] per decision
     critic_actions: list[torch.Tensor] = field(default_factory=list)  # [B, D+128] feature of the action taken
+    states: list[torch.Tensor] = field(default_factory=list)  # [B, H] h_t behind each decision (record_states)
     results: list[dict] = field(default_factory=list)
 
     def active_mask(self) -> torch.Tensor:
@@ -116,20 +117,24 @@ class NavigatorAgent:
 
     def rollout(self, env: PanoramicEnv, episodes: list, mode: str = "greedy",
                 replay: list[list[int]] | None = None, generator: torch.Generator | None = None,
-                record_critic: bool = False, temperature: float = 1.0) -> Rollout:
+                record_critic: bool = False, temperature: float = 1.0, record_states: bool = False) -> Rollout:
         """Run `episodes` to their end; the forward pass runs in `precision` (backward outside it).
         Greedy and sampled rollouts decide step by step and drop finished episodes from the batch the
         navigator runs on; teacher forcing and replay decide all steps at once. A sampled rollout draws
-        from softmax(logits / `temperature`); what it records is log pi of the policy itself."""
+        from softmax(logits / `temperature`); what it records is log pi of the policy itself.
+        `record_states` keeps h_t of every step-by-step decision, detached (a learned value baseline reads it)."""
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
         with autocast(self.device, self.precision):
-            return self._rollout(env, episodes, mode, replay, generator, record_critic, temperature)
+            return self._rollout(env, episodes, mode, replay, generator, record_critic, temperature, record_states)
 
     def _rollout(self, env: PanoramicEnv, episodes: list, mode: str, replay: list[list[int]] | None,
-                 generator: torch.Generator | None, record_critic: bool, temperature: float = 1.0) -> Rollout:
+                 generator: torch.Generator | None, record_critic: bool, temperature: float = 1.0,
+                 record_states: bool = False) -> Rollout:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
+        if record_states and mode not in ("sample", "greedy"):
+            raise ValueError("record_states needs a step-by-step rollout (sample or greedy)")
         if mode in ("teacher", "replay"):
             return self._rollout_known_actions(env, episodes, mode, replay, record_critic)
         obs = env.reset(episodes)
@@ -174,6 +179,11 @@ class NavigatorAgent:
                 teacher = torch.from_numpy(np.maximum(obs.teacher, 0)).to(self.device)
                 target = -logp.gather(1, teacher[:, None]).squeeze(1)  # rows is None with gradients
                 out.target_nll.append(torch.where(torch.from_numpy(obs.teacher >= 0).to(self.device), target, 0.0))
+            if record_states:
+                h = state[0].detach().float()
+                if rows is not None:
+                    h = torch.zeros(b, h.shape[1], device=self.device).index_copy(0, rows, h)
+                out.states.append(h)
             out.log_prob.append(taken)
             out.entropy.append(entropy)
             out.active.append(active)

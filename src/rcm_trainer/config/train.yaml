@@ -56,6 +56,8 @@ rl:
   extrinsic: true
   intrinsic: true
   baseline: true
+  value_baseline: false
+  value_lr: 0.001
   normalize: false
   sl_weight: 0.0
   entropy_weight: 0.0

@@ -7,8 +7,10 @@ ends it), with D the graph distance to the goal:
     A_t = R_extr(t) + delta * R_intr                       (delta = 2; R_intr from the frozen critic)
     loss = -sum_t A_t log pi(a_t | s_t), averaged over episodes
 Switches: `rl.extrinsic`, `rl.intrinsic` (the ablation rows), `rl.baseline` (subtract the batch mean
-of A_t at each step, a variance-reduction baseline), `rl.normalize` (divide A_t by its batch std),
-`rl.sl_weight` (add the supervised loss).
+of A_t at each step, a variance-reduction baseline), `rl.value_baseline` (subtract instead a learned
+V(h_t), the advantage actor-critic of R2R-EnvDrop: a small MLP on the navigator's detached h_t,
+regressed on the same returns by its own Adam at `rl.value_lr`; a deviation), `rl.normalize` (divide
+A_t by its batch std), `rl.sl_weight` (add the supervised loss).
 """
 
 from __future__ import annotations
@@ -19,8 +21,9 @@ from rcm_core.critic import MatchingCritic
 from rcm_core.dataset import Episode
 from rcm_core.model import Navigator
 from rcm_core.rollout import Rollout
+from torch import nn
 
-from .context import Context, FitResult, batches, fit
+from .context import Context, FitResult, batches, fit, sync_gradients
 from .critic_stage import critic_scores
 from .supervised import selection_score, sl_loss
 
@@ -46,19 +49,57 @@ def discounted_returns(rewards: np.ndarray, active: np.ndarray, gamma: float) ->
     return out
 
 
-def advantages(ro: Rollout, r_intr: np.ndarray | None, cfg) -> np.ndarray:
+def returns(ro: Rollout, r_intr: np.ndarray | None, cfg) -> np.ndarray:
+    """A_t before any baseline: R_extr(t) + delta * R_intr on each episode's own actions, [T, B]."""
     active = np.stack(ro.active)
     a = np.zeros(active.shape)
     if cfg.extrinsic:
         a += discounted_returns(extrinsic_rewards(ro, cfg.success_distance), active, cfg.gamma)
     if cfg.intrinsic and r_intr is not None:
         a += cfg.delta * r_intr[None, :] * active
-    if cfg.baseline:
+    return a
+
+
+def advantages(ro: Rollout, r_intr: np.ndarray | None, cfg, values: np.ndarray | None = None) -> np.ndarray:
+    """A_t less its baseline: the learned V(s_t) [T, B] when `values` is given, else the batch mean
+    per step with `rl.baseline`; divided by its std with `rl.normalize`."""
+    active = np.stack(ro.active)
+    a = returns(ro, r_intr, cfg)
+    if values is not None:
+        a = (a - values) * active
+    elif cfg.baseline:
         count = np.maximum(active.sum(1, keepdims=True), 1)
         a = (a - (a * active).sum(1, keepdims=True) / count) * active
     if cfg.normalize and active.any():
         a = a / (a[active].std() + 1e-8)  # rewards in metres: keep the step size independent of their scale
     return a
+
+
+class ValueBaseline(nn.Module):
+    """V(h_t): the expected return from the state behind decision t (EnvDrop's critic: MLP on h_t)."""
+
+    def __init__(self, hidden: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return self.net(h).squeeze(-1)
+
+
+def value_step(value: ValueBaseline, opt: torch.optim.Optimizer, ro: Rollout, target: np.ndarray,
+               world_size: int = 1) -> tuple[np.ndarray, float]:
+    """V(s_t) [T, B] of the rollout's states before this update (the baseline the policy gradient
+    uses), and one Adam step on 0.5 (R_t - V(s_t))^2 over the active steps, averaged per episode
+    (gradients averaged over ranks, as the navigator's)."""
+    h = torch.stack(ro.states)  # [T, B, H], detached by the rollout
+    mask = ro.active_mask().to(h.device)
+    v = value(h)
+    loss = 0.5 * (((torch.from_numpy(target).float().to(h.device) - v) ** 2) * mask).sum() / h.shape[1]
+    opt.zero_grad()
+    loss.backward()
+    sync_gradients(value, world_size)
+    opt.step()
+    return (v.detach() * mask).cpu().numpy(), float(loss.detach())
 
 
 def reinforce_loss(ro: Rollout, adv: np.ndarray, device: torch.device) -> torch.Tensor:
@@ -76,18 +117,29 @@ def train_rl(ctx: Context, model: Navigator, critic: MatchingCritic | None, stag
     data = ctx.dataset.splits["train"] + list(extra or [])
     it = batches(data, ctx.cfg.common.batch_size, ctx.rng(stage))
     gen = torch.Generator().manual_seed(ctx.cfg.common.seed + 1000 * ctx.rank)
+    value = value_opt = None
+    if cfg.value_baseline:  # not saved with the stage's state: a resumed stage starts V afresh
+        with torch.random.fork_rng(devices=[]):  # the same V on every rank; the stage's own draws untouched
+            torch.manual_seed(ctx.cfg.common.seed + 7)
+            value = ValueBaseline(model.cfg.trajectory_hidden).to(ctx.device)
+        value_opt = torch.optim.Adam(value.parameters(), lr=cfg.value_lr)
 
     def step(_: int) -> tuple[torch.Tensor, dict]:
         batch = next(it)
-        ro = agent.rollout(ctx.env, batch, "sample", generator=gen, record_critic=cfg.intrinsic)
+        ro = agent.rollout(ctx.env, batch, "sample", generator=gen, record_critic=cfg.intrinsic,
+                           record_states=value is not None)
         r_intr = critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in batch]).cpu().numpy() \
             if cfg.intrinsic else None
-        loss = reinforce_loss(ro, advantages(ro, r_intr, cfg), ctx.device)
+        info = {}
+        values = None
+        if value is not None:
+            values, info["value_loss"] = value_step(value, value_opt, ro, returns(ro, r_intr, cfg), ctx.world_size)
+        loss = reinforce_loss(ro, advantages(ro, r_intr, cfg, values), ctx.device)
         if cfg.sl_weight > 0:
             loss = loss + cfg.sl_weight * sl_loss(agent, ctx, batch)
         if cfg.entropy_weight > 0:
             loss = loss - cfg.entropy_weight * (torch.stack(ro.entropy) * ro.active_mask()).sum() / len(batch)
-        info = {"train_success": float((ro.final_distance < cfg.success_distance).mean())}
+        info["train_success"] = float((ro.final_distance < cfg.success_distance).mean())
         if r_intr is not None:
             info["r_intr"] = float(r_intr.mean())
         return loss, info
