@@ -149,6 +149,31 @@ def test_dropout_keeps_half_scales_by_two_and_passes_the_mask_back() -> None:
     assert torch.equal(Dropout(0.0).train()(x), x)
 
 
+@pytest.mark.parametrize("p", [0.2, 0.1, 0.35])
+def test_dropout_at_other_p_keeps_one_minus_p_and_scales_back(p: float) -> None:
+    from rcm_core.model import DROP_LEVELS
+
+    torch.manual_seed(1)
+    drop = Dropout(p).train()
+    x = torch.ones(1000, 1001, requires_grad=True)
+    y = drop(x)
+    keep = y.detach() != 0
+    p_eff = round(p * DROP_LEVELS) / DROP_LEVELS
+    assert abs(p_eff - p) <= 0.5 / DROP_LEVELS
+    values = torch.unique(y.detach()).tolist()
+    assert len(values) == 2 and values[0] == 0.0 and values[1] == pytest.approx(1 / (1 - p_eff), rel=1e-6)
+    assert abs(keep.float().mean().item() - (1 - p)) < 0.003  # 1M draws: std <= 0.0005
+    pair = (keep[:, 1:] & keep[:, :-1]).float().mean().item()  # neighbours come from one draw: independent?
+    assert abs(pair - (1 - p) ** 2) < 0.003
+    assert abs(y.detach().mean().item() - 1.0) < 0.004  # inverted dropout keeps the expectation
+    y.sum().backward()
+    assert torch.equal(x.grad, y.detach())  # d(x * m)/dx = m
+    bf = drop(torch.ones(64, 36, 100, dtype=torch.bfloat16))
+    assert bf.dtype == torch.bfloat16 and abs((bf != 0).float().mean().item() - (1 - p)) < 0.01
+    with pytest.raises(ValueError, match="dropout p"):
+        Dropout(1.0)
+
+
 def test_orientation_dropout_switch_spares_the_orientation_features_only(tiny_world: Path, tmp_path: Path) -> None:
     """`model.drop_orientation=false`: in training, dropout zeroes image-feature entries of views and
     candidates but never their 128 orientation entries; by default both are dropped; in eval, nothing."""
