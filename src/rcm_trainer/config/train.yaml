@@ -34,6 +34,7 @@ critic:
   negatives: 1
   weight_decay: 0.0005
   view_context: true
+  dropout: 0.5
 augment:
   enabled: true
   paths_per_house: 24

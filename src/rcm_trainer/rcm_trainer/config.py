@@ -54,7 +54,7 @@ class ModelConfig:
     text_attention_dim: int = K.TEXT_ATTENTION_DIM
     visual_attention_dim: int = K.VISUAL_ATTENTION_DIM
     action_dim: int = K.ACTION_DIM
-    dropout: float = K.DROPOUT
+    dropout: float = K.DROPOUT  # the navigator's (the speaker's is critic.dropout)
     # the trajectory LSTM also reads the previous textual context (a deviation; rcm_core.model)
     text_feedback: bool = False
     action_hidden: int = 0  # > 0: a tanh layer before W_c (a deviation; rcm_core.model)
@@ -73,6 +73,7 @@ class CriticStageConfig:
     negatives: int = 1  # near-miss paths per instruction when contrast_weight > 0
     weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
     view_context: bool = True  # the speaker's decoder also attends over every view (a deviation)
+    dropout: float = K.DROPOUT  # the speaker's own (model.dropout is the navigator's)
 
 
 @dataclass

@@ -109,7 +109,8 @@ class Context:
     def new_critic(self) -> MatchingCritic:
         m = self.cfg.model
         cfg = CriticConfig(len(self.vocab), self.dataset.feature_dim, m.embedding_dim, m.hidden,
-                           m.history_attention_dim, m.hidden, m.hidden, m.dropout, self.cfg.critic.view_context)
+                           m.history_attention_dim, m.hidden, m.hidden, self.cfg.critic.dropout,
+                           self.cfg.critic.view_context)
         return MatchingCritic(cfg).to(self.device)
 
     def load_navigator(self, path: Path) -> Navigator:
