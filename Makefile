@@ -57,11 +57,11 @@ bench: world
 	$(BIN)/python bench/bench_env.py --data $(DATA)/default --out bench/out/env.json
 	$(BIN)/python bench/bench_train.py --data $(DATA)/default --out bench/out/train.json
 	$(BIN)/python bench/bench_stack.py --data $(DATA)/default --out bench/out/stack.json
-	$(BIN)/python bench/bench_dropout.py --out bench/out/dropout.json
+	$(BIN)/python bench/bench_dropout.py --data $(DATA)/default --out bench/out/dropout.json
 
 # The paper's tables on the default world (3 seeds; about an hour on 2 cores).
 results: world
-	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/v6 --seeds 0 1 2 --results results/v6 --set rl.iterations=600 --set rl.patience=100
+	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/v7 --seeds 0 1 2 --results results/v7 --set rl.iterations=600 --set rl.patience=100
 
 lint: install
 	$(BIN)/ruff check src tests bench tools

@@ -180,7 +180,7 @@ def test_orientation_dropout_switch_spares_the_orientation_features_only(tiny_wo
     from rcm_trainer.context import Context
 
     for switch, orientation_dropped in (("model.drop_orientation=false", False), ("model.drop_orientation=true", True)):
-        ctx = Context.create(small_config(tiny_world, tmp_path, "common.precision=fp32", switch))
+        ctx = Context.create(small_config(tiny_world, tmp_path, "common.precision=fp32", "model.dropout=0.5", switch))
         nav = ctx.new_navigator().train()
         d = nav.cfg.feature_dim
         x = torch.ones(8, 36, nav.cfg.input_dim)

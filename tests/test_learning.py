@@ -426,7 +426,8 @@ def test_data_parallel_two_cpu_processes_train_and_agree(tiny_world: Path, tmp_p
 
 def test_small_config_helper_keeps_paper_defaults_elsewhere() -> None:
     cfg = load_config()
-    assert (cfg.model.hidden, cfg.model.embedding_dim, cfg.model.dropout) == (512, 300, 0.5)
+    assert (cfg.model.hidden, cfg.model.embedding_dim, cfg.critic.dropout) == (512, 300, 0.5)
+    assert cfg.model.dropout == 0.2  # the navigator's: a measured deviation (README, pipeline v7)
     assert (cfg.rl.gamma, cfg.rl.delta, cfg.sil.samples, cfg.critic.weight_decay) == (0.95, 2.0, 10, 5e-4)
     assert replace(cfg.rl, lr=1e-5).lr == 1e-5
 

@@ -22,7 +22,7 @@ model:
   text_attention_dim: 512
   visual_attention_dim: 256
   action_dim: 256
-  dropout: 0.5
+  dropout: 0.2
   text_feedback: false
   action_hidden: 0
   drop_orientation: true

@@ -54,7 +54,10 @@ class ModelConfig:
     text_attention_dim: int = K.TEXT_ATTENTION_DIM
     visual_attention_dim: int = K.VISUAL_ATTENTION_DIM
     action_dim: int = K.ACTION_DIM
-    dropout: float = K.DROPOUT  # the navigator's (the speaker's is critic.dropout)
+    # the navigator's (the speaker's is critic.dropout): 0.2, not the paper's 0.5, which kept it from
+    # fitting the seen houses; pipeline v7 against v6 over 3 seeds raised every row's val_unseen SR
+    # but pure SL's (README, measured)
+    dropout: float = 0.2
     # the trajectory LSTM also reads the previous textual context (a deviation; rcm_core.model)
     text_feedback: bool = False
     action_hidden: int = 0  # > 0: a tanh layer before W_c (a deviation; rcm_core.model)
