@@ -20,8 +20,6 @@ import torch
 import torch.nn.functional as F
 from rcm_core.model import Dropout
 
-from rcm_core import model as navigator_model
-
 # the default world's D + 128, R2R's, and the LSTMs' outputs
 SHAPES = {"panorama [64, 36, 768]": (64, 36, 768), "panorama [64, 36, 2176]": (64, 36, 2176),
           "hidden [64, 512]": (64, 512)}
@@ -38,7 +36,7 @@ def step_times(data: Path, repeats: int) -> dict:
 
     from rcm_trainer.config import load_config
 
-    fast = navigator_model.Dropout.forward
+    fast = Dropout.forward
 
     def through_f_dropout(self: Dropout, x: torch.Tensor) -> torch.Tensor:
         return F.dropout(x, self.p, True) if self.training and self.p not in (0.0, 0.5) else fast(self, x)
@@ -67,7 +65,7 @@ def step_times(data: Path, repeats: int) -> dict:
             times: dict[str, list[float]] = {k: [] for k in setups}
             for rep in range(repeats + 1):  # the first round warms up
                 for name, setup in setups.items():
-                    navigator_model.Dropout.forward = through_f_dropout if "F.dropout" in name else fast
+                    Dropout.forward = through_f_dropout if "F.dropout" in name else fast
                     t = time.perf_counter()
                     loss = loss_of(*setup)
                     setup[3].zero_grad()
@@ -75,7 +73,7 @@ def step_times(data: Path, repeats: int) -> dict:
                     setup[3].step()
                     if rep:
                         times[name].append(time.perf_counter() - t)
-            navigator_model.Dropout.forward = fast
+            Dropout.forward = fast
             med = {k: statistics.median(v) * 1e3 for k, v in times.items()}
             out[stage] = {"ms": med, "ratio_to_p05": {k: v / med["p 0.5"] for k, v in med.items()}}
             print(f"{stage} step: " + "  ".join(f"{k} {v:.0f} ms (x{v / med['p 0.5']:.2f})" for k, v in med.items()))

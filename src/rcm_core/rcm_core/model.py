@@ -141,7 +141,8 @@ class Dropout(nn.Module):
     and a byte -> 8 multipliers table expands them, the same Bernoulli(0.5) distribution as
     `nn.Dropout` at a fraction of `bernoulli_`'s cost on CPU (docs/models.md). Any other p: each
     element keeps with one 16-bit draw >= p rounded to 1/65536 (0.2 drops 13107/65536 = 0.19999695),
-    scaled by 1 / (1 - that p); four elements per int64 draw, 2-3x faster than `F.dropout` on CPU."""
+    scaled by 1 / (1 - that p); four elements per int64 draw, forward and backward 1.1-1.8x faster
+    than `F.dropout` on CPU (bench/bench_dropout.py)."""
 
     def __init__(self, p: float) -> None:
         super().__init__()

@@ -55,8 +55,8 @@ class ModelConfig:
     visual_attention_dim: int = K.VISUAL_ATTENTION_DIM
     action_dim: int = K.ACTION_DIM
     # the navigator's (the speaker's is critic.dropout): 0.2, not the paper's 0.5, which kept it from
-    # fitting the seen houses; pipeline v7 against v6 over 3 seeds raised every row's val_unseen SR
-    # but pure SL's (README, measured)
+    # fitting the seen houses; pipeline v7 against v6 over 3 seeds raised val_seen SR 5-12 points and
+    # val_unseen SR in every row but pure SL's, by less in a fourth draw (README, measured)
     dropout: float = 0.2
     # the trajectory LSTM also reads the previous textual context (a deviation; rcm_core.model)
     text_feedback: bool = False
