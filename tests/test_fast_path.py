@@ -277,3 +277,43 @@ def test_model_switches_decide_the_same_batched_step_by_step_and_in_beam_search(
         ep = ctx.dataset.splits["val_unseen"][0]
         result = beam_search(nav, ctx.env, ep, agent.encode([ep.instruction]), 3, torch.device("cpu"))
     assert result.finished
+
+
+@pytest.mark.parametrize("mode", ["teacher", "greedy"])
+def test_environment_masks_reach_every_view_candidate_and_previous_action_of_their_episode(
+        tiny_world: Path, tmp_path: Path, mode: str) -> None:
+    """`feature_masks` row b multiplies the image channels of everything episode b's navigator reads
+    (panorama, candidates, the previous action); orientation and the critic's records stay unmasked."""
+    import numpy as np
+    from rcm_core.env_dropout import channel_masks
+
+    ctx, nav, _, eps = _pair(tiny_world, tmp_path)
+    nav.eval()
+    d = nav.cfg.feature_dim
+    masks = channel_masks(len(eps), d, 0.5, np.random.default_rng(0))
+    seen: list[tuple[torch.Tensor, ...]] = []
+    original = nav.decide_sequence
+
+    def spy(instruction, panoramas, candidates, cand_mask, prev_actions, *rest, **kw):
+        seen.append((panoramas, candidates, cand_mask, prev_actions))
+        return original(instruction, panoramas, candidates, cand_mask, prev_actions, *rest, **kw)
+
+    nav.decide_sequence = spy
+    agent = NavigatorAgent(nav, ctx.vocab, precision="fp32")
+    with torch.no_grad():
+        plain = agent.rollout(ctx.env, eps, mode, record_critic=True)
+        n_plain = len(seen)
+        masked = agent.rollout(ctx.env, eps, mode, record_critic=True, feature_masks=masks)
+    raw, dropped = seen[:n_plain], seen[n_plain:]
+    if mode == "teacher":  # the same walk both times: compare input for input
+        for a, b in zip(raw, dropped):
+            for x, y in ((a[0], b[0]), (a[1], b[1]), (a[3], b[3])):
+                shape = (len(eps),) + (1,) * (x.dim() - 2) + (d,)
+                torch.testing.assert_close(y[..., :d], x[..., :d] * masks.view(shape))
+                assert torch.equal(y[..., d:], x[..., d:])
+        assert any((b[0][..., :d] == 0).any() for b in dropped)
+    else:  # greedy: the first decision sees the same panoramas, masked; the critic records them unmasked
+        shape = (len(eps), 1, 1, d)
+        torch.testing.assert_close(dropped[0][0][..., :d], raw[0][0][..., :d] * masks.view(shape))
+        torch.testing.assert_close(masked.critic_panoramas[0], plain.critic_panoramas[0])
+    assert plain.action_sequences() != masked.action_sequences() or mode == "teacher"

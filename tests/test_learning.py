@@ -311,6 +311,23 @@ def test_sil_exploration_never_reads_paths_or_goals(tiny_world: Path, tmp_path: 
     assert len({v.actions for v in a.values()}) > 1
 
 
+def test_a_loaded_critic_is_frozen_and_speaks_augmentation_without_dropout(tiny_world: Path, tiny_models: dict,
+                                                                            tmp_path: Path) -> None:
+    """`rcm_train supervised --critic C` once spoke its augmentation through the speaker's dropout (a
+    loaded critic was in training mode): the speech must not depend on the mode the critic comes in."""
+    from rcm_trainer.augment import augmented_episodes
+    from rcm_trainer.context import Context
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "augment.paths_per_house=3"))
+    loaded = ctx.load_critic(tiny_models["critic"])
+    assert not loaded.training and not any(p.requires_grad for p in loaded.parameters())
+    speech = [e.instruction for e in augmented_episodes(ctx, loaded)]
+    training_mode = ctx.load_critic(tiny_models["critic"]).train()
+    torch.manual_seed(1)  # dropout would draw other masks than the first call's
+    assert [e.instruction for e in augmented_episodes(ctx, training_mode)] == speech
+    assert training_mode.training  # the caller's mode is given back
+
+
 def test_stages_train_on_the_tiny_world(tiny_world: Path, tmp_path: Path) -> None:
     from rcm_trainer.augment import augmented_episodes
     from rcm_trainer.context import Context
@@ -661,6 +678,56 @@ def test_grounding_gain_is_zero_for_a_path_blind_critic_and_pairs_other_houses(t
     assert abs(trained["mean_gain"]) > 1e-4 and len(trained["largest"]) == 3
     gains = [g for _, g in trained["largest"]]
     assert gains == sorted(gains, reverse=True) and trained["largest"][0][1] >= trained["smallest"][0][1]
+    assert set(none["groups"]) == {"rooms", "objects", "directions"}
+    assert all(g["tokens"] > 0 and abs(g["mean_gain"]) < 1e-6 for g in none["groups"].values())
+    # a group's mean is its words' token-weighted mean: one word alone gives that word's mean
+    word, gain = trained["largest"][0]
+    one = grounding_gain(ctx, ctx.load_critic(tiny_models["critic"]), "val_seen",
+                         groups={"one": frozenset({word}), "none": frozenset({"no-such-word"})})
+    assert one["groups"]["one"]["mean_gain"] == pytest.approx(gain, abs=1e-4)
+    assert one["groups"]["none"]["tokens"] == 0 and math.isnan(one["groups"]["none"]["mean_gain"])
+
+
+def test_environmental_dropout_drops_the_same_image_channels_along_a_whole_path() -> None:
+    from rcm_core.env_dropout import channel_masks, drop_environment
+
+    d, p = 512, 0.4
+    panoramas, actions = torch.rand(6, 5, 36, d + 128) + 0.1, torch.rand(6, 5, d + 128) + 0.1
+    dp, da = drop_environment(panoramas, actions, d, p, np.random.default_rng(0))
+    for x, dx in ((panoramas, dp), (actions, da)):
+        assert torch.equal(dx[..., d:], x[..., d:])  # orientation untouched
+        ratio = (dx[..., :d] / x[..., :d]).reshape(6, -1, d)
+        # one mask per trajectory: every view and step of path b shares its row
+        assert torch.allclose(ratio, ratio[:, :1].expand_as(ratio))
+        assert torch.all((ratio.abs() < 1e-6) | ((ratio - 1 / (1 - p)).abs() < 1e-4))
+    # the panoramas and the actions of one path share the mask; paths differ
+    pm = (dp[:, 0, 0, :d] > 0)
+    assert torch.equal(pm, da[:, 0, :d] > 0) and not torch.equal(pm[0], pm[1])
+    keep = channel_masks(400, d, p, np.random.default_rng(1)) > 0
+    assert abs(keep.float().mean().item() - (1 - p)) < 0.01
+    same = drop_environment(panoramas, actions, d, 0.0, np.random.default_rng(0))
+    assert same[0] is panoramas and same[1] is actions
+    with pytest.raises(ValueError, match="environmental dropout"):
+        channel_masks(1, d, 1.0, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="critic.env_dropout"):
+        load_config(sets=["critic.env_dropout=1"])
+
+
+def test_the_critic_stage_trains_on_environment_dropped_paths(tiny_world: Path, tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.critic_stage import pretrain_critic
+
+    losses = {}
+    for p in (0.0, 0.6):
+        out = tmp_path / f"p{p}"
+        ctx = Context.create(small_config(tiny_world, out, "critic.iterations=2", "common.eval_every=2",
+                                          f"critic.env_dropout={p}"))
+        pretrain_critic(ctx)
+        records = [json.loads(line) for line in (out / "critic.log.jsonl").read_text().splitlines()]
+        losses[p] = [r["loss"] for r in records if "loss" in r]
+    assert len(losses[0.6]) == 2 and all(math.isfinite(v) for v in losses[0.6])
+    # the same seed, batches and dropout stream: only the dropped channels change the first loss
+    assert losses[0.6][0] != pytest.approx(losses[0.0][0], abs=1e-6)
 
 
 def test_sil_selection_compares_the_critics_pick_with_greedy(tiny_world: Path, tiny_models: dict,

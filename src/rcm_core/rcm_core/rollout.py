@@ -14,6 +14,7 @@ import torch
 
 from .conventions import EVAL_CHUNK, STOP
 from .env import BatchObservation, PanoramicEnv
+from .env_dropout import apply_masks
 from .model import EncodedInstruction, Navigator, autocast, compute_dtype
 from .vocabulary import Vocabulary
 
@@ -117,26 +118,30 @@ class NavigatorAgent:
 
     def rollout(self, env: PanoramicEnv, episodes: list, mode: str = "greedy",
                 replay: list[list[int]] | None = None, generator: torch.Generator | None = None,
-                record_critic: bool = False, temperature: float = 1.0, record_states: bool = False) -> Rollout:
+                record_critic: bool = False, temperature: float = 1.0, record_states: bool = False,
+                feature_masks: torch.Tensor | None = None) -> Rollout:
         """Run `episodes` to their end; the forward pass runs in `precision` (backward outside it).
         Greedy and sampled rollouts decide step by step and drop finished episodes from the batch the
         navigator runs on; teacher forcing and replay decide all steps at once. A sampled rollout draws
         from softmax(logits / `temperature`); what it records is log pi of the policy itself.
-        `record_states` keeps h_t of every step-by-step decision, detached (a learned value baseline reads it)."""
+        `record_states` keeps h_t of every step-by-step decision, detached (a learned value baseline reads it).
+        `feature_masks` [B, D] multiplies the image channels of episode b's views and candidates by row b
+        (environmental dropout in training; rcm_core.env_dropout); the critic's records stay unmasked."""
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
         with autocast(self.device, self.precision):
-            return self._rollout(env, episodes, mode, replay, generator, record_critic, temperature, record_states)
+            return self._rollout(env, episodes, mode, replay, generator, record_critic, temperature, record_states,
+                                 feature_masks)
 
     def _rollout(self, env: PanoramicEnv, episodes: list, mode: str, replay: list[list[int]] | None,
                  generator: torch.Generator | None, record_critic: bool, temperature: float = 1.0,
-                 record_states: bool = False) -> Rollout:
+                 record_states: bool = False, feature_masks: torch.Tensor | None = None) -> Rollout:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
         if record_states and mode not in ("sample", "greedy"):
             raise ValueError("record_states needs a step-by-step rollout (sample or greedy)")
         if mode in ("teacher", "replay"):
-            return self._rollout_known_actions(env, episodes, mode, replay, record_critic)
+            return self._rollout_known_actions(env, episodes, mode, replay, record_critic, feature_masks)
         obs = env.reset(episodes)
         instruction = self.encode([e.instruction for e in episodes])
         dtype = compute_dtype(instruction.words)
@@ -159,7 +164,11 @@ class NavigatorAgent:
                     state, prev = tuple(s[running] for s in state), prev[running]
                     instruction = EncodedInstruction(*(x[running] for x in instruction))
             pano, cand, mask = observation_tensors(obs, self.device, dtype)
-            sub = (pano, cand, mask) if rows is None else (pano[rows], cand[rows], mask[rows])
+            seen_pano, seen_cand = pano, cand
+            if feature_masks is not None:
+                seen_pano, seen_cand = apply_masks(pano, feature_masks), apply_masks(cand, feature_masks)
+            sub = ((seen_pano, seen_cand, mask) if rows is None
+                   else (seen_pano[rows], seen_cand[rows], mask[rows]))
             logits, state = self.policy.step(instruction, *sub, prev, state, weights)
             logp = torch.log_softmax(logits, 1)
             if mode == "sample":
@@ -203,7 +212,8 @@ class NavigatorAgent:
         return out
 
     def _rollout_known_actions(self, env: PanoramicEnv, episodes: list, mode: str,
-                               replay: list[list[int]] | None, record_critic: bool = False) -> Rollout:
+                               replay: list[list[int]] | None, record_critic: bool = False,
+                               feature_masks: torch.Tensor | None = None) -> Rollout:
         """Teacher forcing or replay: the actions do not depend on the policy, so the environment is
         walked first and the navigator then decides all steps in one `decide_sequence` call (the same
         decisions, batched over time)."""
@@ -246,7 +256,11 @@ class NavigatorAgent:
         prev = torch.zeros(b, steps, width, dtype=dtype, device=self.device)
         for i in range(1, steps):  # a_{t-1}: the candidate chosen at the previous step (zeros for STOP)
             prev[:, i] = cand[rows, i - 1, act_t[:, i - 1]]
-        logits, _ = self.policy.decide_sequence(instruction, pano, cand, mask, prev)
+        if feature_masks is not None:
+            seen_pano, seen_cand, seen_prev = (apply_masks(x, feature_masks) for x in (pano, cand, prev))
+        else:
+            seen_pano, seen_cand, seen_prev = pano, cand, prev
+        logits, _ = self.policy.decide_sequence(instruction, seen_pano, seen_cand, mask, seen_prev)
         logp = torch.log_softmax(logits, 2)
         taken = logp.gather(2, act_t[:, :, None]).squeeze(2)  # [B, T]
         entropy = -(logp.exp() * logp.masked_fill(~mask, 0)).sum(2)

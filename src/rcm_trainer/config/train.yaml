@@ -35,6 +35,7 @@ critic:
   weight_decay: 0.0005
   view_context: true
   dropout: 0.5
+  env_dropout: 0.0
 augment:
   enabled: true
   paths_per_house: 24
@@ -48,6 +49,7 @@ supervised:
   weight_decay: 0.0005
   anneal_iterations: 0
   anneal_factor: 0.1
+  env_dropout: 0.0
 rl:
   iterations: 200
   lr: 0.0001

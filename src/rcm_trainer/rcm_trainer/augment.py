@@ -34,6 +34,8 @@ def augmented_episodes(ctx: Context, critic: MatchingCritic, stage: str = "augme
             episodes.append(Episode(f"aug{k}_0", -1 - k, scan, tuple(g.ids[i] for i in path),
                                     float(rng.uniform(0, 6.283185307179586)), ""))
     gen = torch.Generator().manual_seed(ctx.cfg.common.seed)
+    was = critic.training
+    critic.eval()  # a speaker in training mode would speak through dropout
     out = []
     for i in range(0, len(episodes), EVAL_CHUNK):
         chunk = episodes[i:i + EVAL_CHUNK]
@@ -44,6 +46,7 @@ def augmented_episodes(ctx: Context, critic: MatchingCritic, stage: str = "augme
             text = ctx.vocab.decode(row)
             if text:
                 out.append(Episode(e.instr_id, e.path_id, e.scan, e.path, e.heading, text))
+    critic.train(was)
     ctx.log(stage, {"stage": stage, "paths": len(episodes), "instructions": len(out),
                     "examples": [e.instruction for e in out[:3]]})
     return out

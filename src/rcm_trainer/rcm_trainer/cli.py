@@ -209,8 +209,9 @@ def _run(args: argparse.Namespace, cfg) -> int:
         grounding = grounding_gain(ctx, critic, args.split)
         words = ", ".join(f"{w} {g:+.2f}" for w, g in grounding["largest"])
         least = ", ".join(f"{w} {g:+.2f}" for w, g in grounding["smallest"])
-        print(f"{args.split}: the own path over another house's adds {grounding['mean_gain']:.3f} nats per word; "
-              f"most to {words}; least to {least}")
+        by_group = ", ".join(f"{k} {g['mean_gain']:+.3f}" for k, g in grounding["groups"].items())
+        print(f"{args.split}: the own path over another house's adds {grounding['mean_gain']:.3f} nats per word "
+              f"({by_group}); most to {words}; least to {least}")
         print(json.dumps({**{k: v for k, v in check.items() if k not in ("scores", "success", "results")},
                           "sil_selection": sil, "grounding": grounding}))
     elif args.command == "evaluate":

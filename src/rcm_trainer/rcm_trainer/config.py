@@ -77,6 +77,8 @@ class CriticStageConfig:
     weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
     view_context: bool = True  # the speaker's decoder also attends over every view (a deviation)
     dropout: float = K.DROPOUT  # the speaker's own (model.dropout is the navigator's)
+    # > 0: also drop the same image channels along each whole training path (env_dropout; a deviation)
+    env_dropout: float = 0.0
 
 
 @dataclass
@@ -105,6 +107,9 @@ class SupervisedConfig:
     # lr * anneal_factor for up to anneal_iterations more (same evaluation and patience); 0 = off
     anneal_iterations: int = 0
     anneal_factor: float = 0.1
+    # > 0: each episode's views and candidates lose one set of image channels along its whole path
+    # (R2R-EnvDrop's environmental dropout; rcm_core.env_dropout; a deviation)
+    env_dropout: float = 0.0
 
 
 @dataclass
@@ -230,6 +235,10 @@ def check_ranges(cfg: TrainConfig) -> TrainConfig:
     """Values that would fail only deep inside a stage fail here, naming the key."""
     if not cfg.sil.temperature > 0:
         raise ValueError(f"sil.temperature must be > 0, got {cfg.sil.temperature}")
+    for key in ("critic", "supervised"):
+        p = getattr(cfg, key).env_dropout
+        if not 0.0 <= p < 1.0:
+            raise ValueError(f"{key}.env_dropout must be in [0, 1), got {p}")
     if not 0.0 <= cfg.sil.speaker_weight <= 1.0:
         raise ValueError(f"sil.speaker_weight must be in [0, 1], got {cfg.sil.speaker_weight}")
     return cfg

@@ -117,7 +117,12 @@ class Context:
         return self.load_with_extra(path, "navigator")[0]
 
     def load_critic(self, path: Path) -> MatchingCritic:
-        return self.load_with_extra(path, "critic")[0]
+        """A pre-trained critic as every later stage uses it: frozen and in eval mode (without dropout:
+        speaker augmentation, R_intr and re-ranking all read the speaker's own distribution)."""
+        critic = self.load_with_extra(path, "critic")[0]
+        for p in critic.parameters():
+            p.requires_grad_(False)
+        return critic.eval()
 
     def load_with_extra(self, path: Path, kind: str) -> tuple[torch.nn.Module, dict]:
         """The navigator or critic in `path`, on this device, and the `extra` fields saved with it."""

@@ -46,6 +46,17 @@ from .sil import instruction_lengths, picks, sampled_and_scored
 ALTERNATIVES = 4  # other trajectories of the same house each instruction is also scored under
 MIN_WORD_COUNT = 20  # tokens a word needs in the split before grounding_gain ranks it
 SPEAKER_WEIGHTS = (1.0, 0.95, 0.9, 0.75, 0.5, 0.0)  # the lambdas sil_selection compares
+DIRECTIONS = frozenset({"left", "right", "straight", "around"})
+GENERIC = frozenset({"room", "area"})  # last words of room names that name no particular room
+
+
+def word_groups() -> dict[str, frozenset[str]]:
+    """Words grounding_gain averages by group: room names and object names (the last word of each of
+    the lexicon's names, so "bedside table" counts as "table"), and the turn directions."""
+    from rcm_world.lexicon import CATEGORIES, REGIONS
+    rooms = {name.split()[-1] for names in REGIONS.values() for name in names} - GENERIC
+    objects = {name.split()[-1] for c in CATEGORIES for name in c.synonyms} - GENERIC
+    return {"rooms": frozenset(rooms), "objects": frozenset(objects - rooms), "directions": DIRECTIONS}
 
 
 def roc_auc(scores: np.ndarray, positive: np.ndarray) -> float:
@@ -141,9 +152,12 @@ def other_house_partner(episodes: list, i: int) -> int:
 
 
 @torch.no_grad()
-def grounding_gain(ctx: Context, critic: MatchingCritic, split: str, top: int = 8) -> dict:
+def grounding_gain(ctx: Context, critic: MatchingCritic, split: str, top: int = 8,
+                   groups: dict[str, frozenset[str]] | None = None) -> dict:
     """Mean gain per token of log p(w | w_<i, own reference path) over log p(w | w_<i, another house's
-    reference path), and the words (seen >= MIN_WORD_COUNT times) with the largest and smallest mean gain."""
+    reference path), the mean over the tokens of each of `groups` (word_groups() by default), and the
+    words (seen >= MIN_WORD_COUNT times) with the largest and smallest mean gain."""
+    groups = word_groups() if groups is None else groups
     episodes = ctx.dataset.splits[split]
     partner = [episodes[other_house_partner(episodes, i)] for i in range(len(episodes))]
     was = critic.training
@@ -167,7 +181,12 @@ def grounding_gain(ctx: Context, critic: MatchingCritic, split: str, top: int = 
     total = sum(counts.values())
     ranked = sorted(((sums[w] / counts[w], ctx.vocab.words[w]) for w in counts if counts[w] >= MIN_WORD_COUNT),
                     reverse=True)
-    return {"split": split, "tokens": total, "mean_gain": sum(sums.values()) / max(total, 1),
+    by_group = {}
+    for name, members in groups.items():
+        ids = [w for w in counts if ctx.vocab.words[w] in members]
+        n = sum(counts[w] for w in ids)
+        by_group[name] = {"tokens": n, "mean_gain": sum(sums[w] for w in ids) / n if n else float("nan")}
+    return {"split": split, "tokens": total, "mean_gain": sum(sums.values()) / max(total, 1), "groups": by_group,
             "largest": [[w, round(g, 4)] for g, w in ranked[:top]],
             "smallest": [[w, round(g, 4)] for g, w in ranked[-top:][::-1]]}
 

@@ -20,6 +20,7 @@ from rcm_core.conventions import EVAL_CHUNK, STOP, SUCCESS_DISTANCE
 from rcm_core.critic import MatchingCritic, token_nll
 from rcm_core.dataset import Episode
 from rcm_core.env import PanoramicEnv
+from rcm_core.env_dropout import drop_environment
 from rcm_core.rollout import observation_tensors
 
 from .context import Context, batches, fit
@@ -120,12 +121,15 @@ def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | 
     train = ctx.dataset.splits["train"]
     it = batches(train, ctx.cfg.common.batch_size, ctx.rng(stage))
     neg_rng = ctx.rng(stage + "/negatives")
+    env_rng = ctx.rng(stage + "/env_dropout")
 
     def step(_: int) -> tuple[torch.Tensor, dict]:
         batch = next(it)
         tokens, lengths = token_batch(ctx, [e.instruction for e in batch])
+        panoramas, actions, steps = teacher_trajectories(ctx.env, batch, ctx.device)
+        panoramas, actions = drop_environment(panoramas, actions, ctx.dataset.feature_dim, cfg.env_dropout, env_rng)
         with ctx.autocast():
-            logp = critic.token_log_probs(*teacher_trajectories(ctx.env, batch, ctx.device), tokens, lengths)
+            logp = critic.token_log_probs(panoramas, actions, steps, tokens, lengths)
             nll = token_nll(logp, lengths)
             if cfg.contrast_weight <= 0:
                 return nll, {}

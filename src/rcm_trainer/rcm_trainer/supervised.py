@@ -9,12 +9,17 @@ also learns to recover from states off the reference path.
 `anneal_iterations` > 0 adds a second phase, logged as stage `<stage>_anneal`: from the first phase's
 best checkpoint, the same loss at lr * `anneal_factor`, early-stopped the same way; the first phase's
 best competes as its iteration 0, so the anneal can only keep or improve the selection score.
+
+`env_dropout` > 0 (a measured deviation, R2R-EnvDrop's environmental dropout): each training episode
+sees its views and candidates with one set of image channels dropped along its whole path.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from rcm_core.dataset import Episode
+from rcm_core.env_dropout import channel_masks
 from rcm_core.model import Navigator
 from rcm_core.rollout import NavigatorAgent
 
@@ -24,12 +29,19 @@ FEEDBACK = ("teacher", "sample", "mixed")
 
 
 def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback: str = "teacher",
-            generator: torch.Generator | None = None, student_weight: float = 0.5) -> torch.Tensor:
+            generator: torch.Generator | None = None, student_weight: float = 0.5, env_dropout: float = 0.0,
+            mask_rng: np.random.Generator | None = None) -> torch.Tensor:
     if feedback not in FEEDBACK:
         raise ValueError(f"supervised.feedback {feedback!r} is not one of {FEEDBACK}")
     if feedback == "mixed":
-        return sl_loss(agent, ctx, batch, "teacher") + student_weight * sl_loss(agent, ctx, batch, "sample", generator)
-    ro = agent.rollout(ctx.env, batch, feedback, generator=generator)
+        return (sl_loss(agent, ctx, batch, "teacher", env_dropout=env_dropout, mask_rng=mask_rng)
+                + student_weight * sl_loss(agent, ctx, batch, "sample", generator, env_dropout=env_dropout,
+                                           mask_rng=mask_rng))
+    masks = None
+    if env_dropout > 0:
+        masks = channel_masks(len(batch), ctx.dataset.feature_dim, env_dropout,
+                              mask_rng if mask_rng is not None else np.random.default_rng()).to(ctx.device)
+    ro = agent.rollout(ctx.env, batch, feedback, generator=generator, feature_masks=masks)
     mask = ro.active_mask().to(ctx.device)
     return (torch.stack(ro.target_nll) * mask).sum() / mask.sum()
 
@@ -52,10 +64,12 @@ def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Epi
     data = ctx.dataset.splits["train"] + list(extra or [])
     it = batches(data, ctx.cfg.common.batch_size, ctx.rng(stage))
     gen = torch.Generator().manual_seed(ctx.cfg.common.seed)
+    mask_rng = ctx.rng(stage + "/env_dropout")
 
     def phase(name: str, lr: float, iterations: int) -> FitResult:
         return fit(ctx, name, model, lr, iterations, cfg.patience,
-                   lambda _: (sl_loss(agent, ctx, next(it), cfg.feedback, gen, cfg.student_weight), {}),
+                   lambda _: (sl_loss(agent, ctx, next(it), cfg.feedback, gen, cfg.student_weight, cfg.env_dropout,
+                                      mask_rng), {}),
                    lambda: selection_score(ctx, model), "spl", weight_decay=cfg.weight_decay)
 
     if not 0.0 < cfg.anneal_factor <= 1.0:
