@@ -6,7 +6,7 @@ of every panorama of a trajectory (and in its action features), as if the whole 
 house that looks different: the procedural world's unseen houses differ from the seen ones by
 per-house channel gains and shifts (rcm_world.render). The orientation features after the first
 `feature_dim` channels are never dropped. Kept channels are scaled by 1 / (1 - p). Training-time
-only; a measured deviation, off by default (`critic.env_dropout`).
+only; a measured deviation, off by default (`critic.env_dropout`, `supervised.env_dropout`).
 """
 
 from __future__ import annotations

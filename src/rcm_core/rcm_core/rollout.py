@@ -125,8 +125,9 @@ class NavigatorAgent:
         navigator runs on; teacher forcing and replay decide all steps at once. A sampled rollout draws
         from softmax(logits / `temperature`); what it records is log pi of the policy itself.
         `record_states` keeps h_t of every step-by-step decision, detached (a learned value baseline reads it).
-        `feature_masks` [B, D] multiplies the image channels of episode b's views and candidates by row b
-        (environmental dropout in training; rcm_core.env_dropout); the critic's records stay unmasked."""
+        `feature_masks` [B, D] multiplies the image channels of episode b's views and candidates (and so
+        of its previous action) by row b (environmental dropout in training; rcm_core.env_dropout); the
+        critic's records stay unmasked."""
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
         with autocast(self.device, self.precision):
