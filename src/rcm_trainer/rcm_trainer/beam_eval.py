@@ -36,6 +36,6 @@ def beam_search_episode(ctx: Context, model: Navigator, critic: MatchingCritic, 
 
 def beam_search(ctx: Context, model: Navigator, critic: MatchingCritic, episodes: list[Episode]) -> list[dict]:
     model.eval()
-    critic.eval()  # a freshly loaded critic is in training mode: dropout would blur the re-ranking
+    critic.eval()  # a caller's critic may be in training mode: dropout would blur the re-ranking
     cfg = ctx.cfg.inference
     return [beam_search_episode(ctx, model, critic, e, cfg.beam_size, cfg.speaker_weight) for e in episodes]

@@ -117,18 +117,20 @@ class Context:
         return self.load_with_extra(path, "navigator")[0]
 
     def load_critic(self, path: Path) -> MatchingCritic:
-        """A pre-trained critic as every later stage uses it: frozen and in eval mode (without dropout:
-        speaker augmentation, R_intr and re-ranking all read the speaker's own distribution)."""
-        critic = self.load_with_extra(path, "critic")[0]
-        for p in critic.parameters():
-            p.requires_grad_(False)
-        return critic.eval()
+        return self.load_with_extra(path, "critic")[0]
 
     def load_with_extra(self, path: Path, kind: str) -> tuple[torch.nn.Module, dict]:
-        """The navigator or critic in `path`, on this device, and the `extra` fields saved with it."""
+        """The navigator or critic in `path`, on this device, and the `extra` fields saved with it. A
+        critic comes as every later stage uses it: frozen and in eval mode (without dropout: speaker
+        augmentation, R_intr and re-ranking all read the speaker's own distribution)."""
         factory, config = (Navigator, NavigatorConfig) if kind == "navigator" else (MatchingCritic, CriticConfig)
         model, _, blob = load_model(path, kind, factory, config, self.dataset.feature_dim, self.vocab)
-        return model.to(self.device), blob.get("extra") or {}
+        model = model.to(self.device)
+        if kind == "critic":
+            for p in model.parameters():
+                p.requires_grad_(False)
+            model.eval()
+        return model, blob.get("extra") or {}
 
     def save(self, path: Path, kind: str, model: torch.nn.Module, extra: dict | None = None) -> None:
         if self.is_main:

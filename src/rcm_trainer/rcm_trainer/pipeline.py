@@ -86,10 +86,7 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
 
     critic_path = ctx.out / "critic.pt"
     if critic_path.exists():
-        critic = finished_earlier("critic pre-training", critic_path, "critic")
-        critic.eval()
-        for p in critic.parameters():
-            p.requires_grad_(False)
+        critic = finished_earlier("critic pre-training", critic_path, "critic")  # frozen, in eval mode
     else:
         critic, info["critic"] = timed("critic pre-training", lambda: pretrain_critic(ctx),
                                        lambda out: out[1]["resumed_seconds"])
