@@ -108,6 +108,54 @@ def test_rl_with_the_value_baseline_trains_on_the_tiny_world(tiny_world: Path, t
     assert len(losses) == 6 and all(math.isfinite(v) and v > 0 for v in losses)
 
 
+def test_the_group_baseline_is_the_mean_of_the_instructions_other_samples() -> None:
+    # two instructions, two samples each (episodes 0, 1 and 2, 3); sample 3 stops after one action
+    ro = _rollout([[6, 7, 5, 5], [4, 8, 4, 5], [5, 8, 3, 5]], [2, 8, 2, 5],
+                  [[True, True, True, True], [True, True, True, False], [True, False, True, False]])
+    r_intr = np.array([0.5, 0.1, 0.3, 0.9])
+    cfg = RLConfig(group_size=2)
+    a = returns(ro, r_intr, cfg)
+    got = advantages(ro, r_intr, cfg)
+    np.testing.assert_allclose(got[0], [a[0, 0] - a[0, 1], a[0, 1] - a[0, 0], a[0, 2] - a[0, 3], a[0, 3] - a[0, 2]])
+    np.testing.assert_allclose(got[1], [a[1, 0] - a[1, 1], a[1, 1] - a[1, 0],
+                                        a[1, 2] - (a[1, 0] + a[1, 1] + a[1, 2]) / 3, 0])  # alone: the batch mean
+    np.testing.assert_allclose(got[2], [a[2, 0] - (a[2, 0] + a[2, 2]) / 2, 0, a[2, 2] - (a[2, 0] + a[2, 2]) / 2, 0])
+    # a reward that depends on the instruction alone cancels wherever a sample has a partner walking;
+    # the batch mean keeps it
+    offset = np.array([5.0, 5.0, -3.0, -3.0])
+    shifted = advantages(ro, r_intr + offset, cfg)
+    np.testing.assert_allclose(shifted[0], got[0])
+    np.testing.assert_allclose(shifted[1, :2], got[1, :2])
+    assert not np.allclose(advantages(ro, r_intr + offset, RLConfig())[0], advantages(ro, r_intr, RLConfig())[0])
+
+
+def test_rl_samples_each_instruction_group_size_times(tiny_world: Path, tiny_models: dict, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    from rcm_trainer.context import Context
+
+    from rcm_trainer import reinforce
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "rl.iterations=2", "rl.group_size=4",
+                                      "common.eval_every=2"))
+    seen: list[list[str]] = []
+    real = reinforce.critic_scores
+
+    def spy(ctx_, critic_, inputs, instructions):  # R_intr is computed for every sampled batch
+        seen.append(list(instructions))
+        return real(ctx_, critic_, inputs, instructions)
+
+    monkeypatch.setattr(reinforce, "critic_scores", spy)
+    nav, critic = ctx.load_navigator(tiny_models["navigator"]), ctx.load_critic(tiny_models["critic"])
+    assert reinforce.train_rl(ctx, nav, critic, "rl_group").iterations == 2
+    assert len(seen) == 2
+    for words in seen:
+        assert len(words) == ctx.cfg.common.batch_size
+        groups = [words[i:i + 4] for i in range(0, len(words), 4)]
+        assert all(len(set(g)) == 1 for g in groups) and len({g[0] for g in groups}) > 1
+    with pytest.raises(ValueError, match="group_size=3"):
+        reinforce.train_rl(Context.create(small_config(tiny_world, tmp_path, "rl.group_size=3")), nav, critic, "x")
+
+
 def test_reinforce_loss_is_minus_advantage_times_log_prob() -> None:
     ro = _rollout([[1, 1]], [1, 1], [[True, True]])
     lp = torch.tensor([-0.5, -2.0], requires_grad=True)

@@ -62,6 +62,7 @@ rl:
   baseline: true
   value_baseline: false
   value_lr: 0.001
+  group_size: 1
   normalize: false
   sl_weight: 0.0
   entropy_weight: 0.0

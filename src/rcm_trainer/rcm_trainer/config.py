@@ -129,6 +129,9 @@ class RLConfig:
     baseline: bool = True  # subtract the batch mean of A_t per step (variance reduction; documented)
     value_baseline: bool = False  # subtract a learned V(h_t) instead (actor-critic; a deviation, reinforce.py)
     value_lr: float = 1e-3  # Adam's step for V
+    # samples per instruction in a batch; > 1 subtracts the mean A_t of the instruction's other samples
+    # (a leave-one-out baseline, Kool et al. 2019; a deviation, reinforce.py). 1 = the batch mean
+    group_size: int = 1
     normalize: bool = False  # divide A_t by its std over the batch's active steps (off = as published)
     sl_weight: float = 0.0  # mix in the supervised loss (0 = pure REINFORCE as published)
     entropy_weight: float = 0.0

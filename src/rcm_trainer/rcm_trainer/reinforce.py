@@ -9,8 +9,11 @@ ends it), with D the graph distance to the goal:
 Switches: `rl.extrinsic`, `rl.intrinsic` (the ablation rows), `rl.baseline` (subtract the batch mean
 of A_t at each step, a variance-reduction baseline), `rl.value_baseline` (subtract instead a learned
 V(h_t), the advantage actor-critic of R2R-EnvDrop: a small MLP on the navigator's detached h_t,
-regressed on the same returns by its own Adam at `rl.value_lr`; a deviation), `rl.normalize` (divide
-A_t by its batch std), `rl.sl_weight` (add the supervised loss).
+regressed on the same returns by its own Adam at `rl.value_lr`; a deviation), `rl.group_size` (sample
+each instruction G times in the batch and subtract from A_t the mean A_t of its other samples still
+walking at step t: a leave-one-out baseline, Kool et al. 2019; a deviation. It also cancels the part of
+R_intr that depends on the instruction alone, which is the same for all G samples), `rl.normalize`
+(divide A_t by its batch std), `rl.sl_weight` (add the supervised loss).
 """
 
 from __future__ import annotations
@@ -60,13 +63,28 @@ def returns(ro: Rollout, r_intr: np.ndarray | None, cfg) -> np.ndarray:
     return a
 
 
+def group_baseline(a: np.ndarray, active: np.ndarray, group_size: int) -> np.ndarray:
+    """Per step, the mean A_t of the other samples of the same instruction still walking (episodes
+    i*G .. i*G+G-1 are one instruction's G samples), else the batch mean of the step: [T, B]."""
+    steps, width = a.shape
+    act = active.astype(float).reshape(steps, -1, group_size)
+    own = a.reshape(steps, -1, group_size) * act
+    others = act.sum(2, keepdims=True) - act
+    loo = (own.sum(2, keepdims=True) - own) / np.maximum(others, 1)
+    batch = own.sum((1, 2)) / np.maximum(act.sum((1, 2)), 1)
+    return np.where(others > 0, loo, batch[:, None, None]).reshape(steps, width)
+
+
 def advantages(ro: Rollout, r_intr: np.ndarray | None, cfg, values: np.ndarray | None = None) -> np.ndarray:
-    """A_t less its baseline: the learned V(s_t) [T, B] when `values` is given, else the batch mean
-    per step with `rl.baseline`; divided by its std with `rl.normalize`."""
+    """A_t less its baseline: the learned V(s_t) [T, B] when `values` is given, else with `rl.baseline`
+    the leave-one-out mean of the instruction's samples (`rl.group_size` > 1) or the batch mean per
+    step; divided by its std with `rl.normalize`."""
     active = np.stack(ro.active)
     a = returns(ro, r_intr, cfg)
     if values is not None:
         a = (a - values) * active
+    elif cfg.baseline and cfg.group_size > 1:
+        a = (a - group_baseline(a, active, cfg.group_size)) * active
     elif cfg.baseline:
         count = np.maximum(active.sum(1, keepdims=True), 1)
         a = (a - (a * active).sum(1, keepdims=True) / count) * active
@@ -113,9 +131,13 @@ def train_rl(ctx: Context, model: Navigator, critic: MatchingCritic | None, stag
     cfg = ctx.cfg.rl
     if cfg.intrinsic and critic is None:
         raise ValueError("rl.intrinsic needs a matching critic")
+    group = cfg.group_size
+    if group < 1 or ctx.cfg.common.batch_size % group:
+        raise ValueError(f"rl.group_size={group} must be >= 1 and divide common.batch_size="
+                         f"{ctx.cfg.common.batch_size}")
     agent = ctx.agent(model)
     data = ctx.dataset.splits["train"] + list(extra or [])
-    it = batches(data, ctx.cfg.common.batch_size, ctx.rng(stage))
+    it = batches(data, ctx.cfg.common.batch_size // group, ctx.rng(stage))
     gen = torch.Generator().manual_seed(ctx.cfg.common.seed + 1000 * ctx.rank)
     value = value_opt = None
     if cfg.value_baseline:  # not saved with the stage's state: a resumed stage starts V afresh
@@ -125,7 +147,7 @@ def train_rl(ctx: Context, model: Navigator, critic: MatchingCritic | None, stag
         value_opt = torch.optim.Adam(value.parameters(), lr=cfg.value_lr)
 
     def step(_: int) -> tuple[torch.Tensor, dict]:
-        batch = next(it)
+        batch = [e for e in next(it) for _ in range(group)]  # each instruction's samples side by side
         ro = agent.rollout(ctx.env, batch, "sample", generator=gen, record_critic=cfg.intrinsic,
                            record_states=value is not None)
         r_intr = critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in batch]).cpu().numpy() \
