@@ -52,6 +52,9 @@ def test_default_world_statistics_are_r2r_like(default_world: tuple[Path, dict])
     assert 4 <= s["path_edges"] <= 7 and 5 <= s["path_length_m"] <= 20
     assert 20 <= s["words_per_instruction"] <= 35
     assert s["vocab_all"] >= 600
+    probe, standardised = s["appearance_probe"], s["appearance_probe_standardised"]
+    assert standardised["unseen_viewpoints"] == probe["unseen_viewpoints"] > 0
+    assert 0 <= standardised["unseen_pct"] <= 100
 
 
 def test_only_the_instruction_tells_the_plausible_paths_apart(default_world: tuple[Path, dict]) -> None:
@@ -219,6 +222,16 @@ def test_unseen_houses_defeat_a_room_type_probe_fitted_on_seen_ones() -> None:
     # control: the same houses in one shared appearance leave no gap, so the gap is the appearance
     c = probes["shared"]
     assert c["unseen_pct"] > c["seen_heldout_pct"] - 10 and c["unseen_pct"] > p["unseen_pct"] + 25
+
+
+def test_per_house_standardisation_gives_each_channel_mean_0_and_std_1() -> None:
+    from rcm_world.appearance import standardise_per_house
+    f = np.random.default_rng(0).gamma(2.0, 1.0, (7, 36, 5)).astype(np.float32) * np.arange(1, 6)
+    z = standardise_per_house(f)
+    assert z.shape == f.shape and z.dtype == np.float32
+    np.testing.assert_allclose(z.reshape(-1, 5).mean(0), 0, atol=1e-5)
+    np.testing.assert_allclose(z.reshape(-1, 5).std(0), 1, atol=1e-4)
+    np.testing.assert_allclose(standardise_per_house(3 * f + 2), z, atol=1e-4)  # a per-channel affine change vanishes
 
 
 def test_features_tell_views_apart(tiny_world: Path) -> None:

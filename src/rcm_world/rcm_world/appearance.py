@@ -6,7 +6,10 @@ imitates this with a per-house appearance on top of the shared encoder. This mod
 effect: a ridge-regression probe reads the room type from a viewpoint's mean panorama feature; it
 is fitted on most viewpoints of the training houses, then scored on the held-out viewpoints of the
 same houses and on the viewpoints of the unseen (val_unseen and test) houses. A large drop from
-held-out seen to unseen is the appearance gap. Pure numpy; no ROS.
+held-out seen to unseen is the appearance gap. `standardise_per_house` asks what kind of gap it is:
+the same probe on features standardised per house (each channel by its mean and std over all of the
+house's views, which an agent could only know by exploring the house first). Where that closes the
+gap, the houses differ by a per-channel shift and scale, which real scans do not. Pure numpy; no ROS.
 """
 
 from __future__ import annotations
@@ -53,6 +56,13 @@ def room_type_probe(houses: list[House], features: list[np.ndarray], roles: list
         out[f"{key}_pct"] = 100.0 * float(((design(x) @ w).argmax(1) == np.array(y)).mean()) if y else float("nan")
     out["unseen_majority_pct"] = 100.0 * float(np.mean(np.array(sets["unseen"][1]) == majority))
     return out
+
+
+def standardise_per_house(features: np.ndarray) -> np.ndarray:
+    """[viewpoints, 36, D] features of one house, each channel shifted and scaled to mean 0 and std 1
+    over all of the house's views."""
+    flat = features.reshape(-1, features.shape[-1]).astype(np.float64)
+    return ((features - flat.mean(0)) / (flat.std(0) + 1e-6)).astype(np.float32)
 
 
 def format_probe(p: dict) -> str:

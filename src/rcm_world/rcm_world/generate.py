@@ -29,7 +29,7 @@ from rcm_core.r2r_io import (
     write_tsv_features,
 )
 
-from .appearance import format_probe, room_type_probe
+from .appearance import format_probe, room_type_probe, standardise_per_house
 from .grounding import format_grounding, tokens
 from .grounding import measure as measure_grounding
 from .instructions import write_instructions
@@ -208,12 +208,15 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
                                                        np.random.default_rng([seed, 7919]))
     stats["grounding_seconds"] = round(time.perf_counter() - t1, 2)
     stats["appearance_probe"] = room_type_probe(houses, house_features, roles, np.random.default_rng([seed, 7920]))
+    stats["appearance_probe_standardised"] = room_type_probe(houses, [standardise_per_house(f) for f in house_features],
+                                                             roles, np.random.default_rng([seed, 7920]))
     stats["config"] = asdict(preset)
     (out_dir / "stats.json").write_text(json.dumps(stats, indent=1))
     if verbose:
         print(format_stats(stats))
         print(format_grounding(stats["instruction_grounding"]))
         print(format_probe(stats["appearance_probe"]))
+        print("features standardised per house: " + format_probe(stats["appearance_probe_standardised"]))
     return stats
 
 
