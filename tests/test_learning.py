@@ -775,6 +775,18 @@ def test_grounding_gain_is_zero_for_a_path_blind_critic_and_pairs_other_houses(t
                          groups={"one": frozenset({word}), "none": frozenset({"no-such-word"})})
     assert one["groups"]["one"]["mean_gain"] == pytest.approx(gain, abs=1e-4)
     assert one["groups"]["none"]["tokens"] == 0 and math.isnan(one["groups"]["none"]["mean_gain"])
+    # against another path of the same house: pairs stay in the house, and a path-blind critic gains nothing
+    from rcm_trainer.critic_check import same_house_partner
+    for i, e in enumerate(episodes):
+        j = same_house_partner(episodes, i)
+        assert episodes[j].scan == e.scan and (episodes[j].path_id != e.path_id or j == i)
+    assert same_house_partner(one_house[:1], 0) == 0
+    within = grounding_gain(ctx, blind, "val_seen", partner="same_house")
+    assert within["partner"] == "same_house" and within["tokens"] == none["tokens"] and abs(within["mean_gain"]) < 1e-6
+    same = grounding_gain(ctx, ctx.load_critic(tiny_models["critic"]), "val_seen", partner="same_house")
+    assert same["mean_gain"] != pytest.approx(trained["mean_gain"], abs=1e-6)
+    with pytest.raises(ValueError, match="nearby"):
+        grounding_gain(ctx, blind, "val_seen", partner="nearby")
 
 
 def test_environmental_dropout_drops_the_same_image_channels_along_a_whole_path() -> None:

@@ -212,8 +212,12 @@ def _run(args: argparse.Namespace, cfg) -> int:
         by_group = ", ".join(f"{k} {g['mean_gain']:+.3f}" for k, g in grounding["groups"].items())
         print(f"{args.split}: the own path over another house's adds {grounding['mean_gain']:.3f} nats per word "
               f"({by_group}); most to {words}; least to {least}")
+        within = grounding_gain(ctx, critic, args.split, partner="same_house")
+        by_group = ", ".join(f"{k} {g['mean_gain']:+.3f}" for k, g in within["groups"].items())
+        print(f"{args.split}: the own path over another path of the same house adds {within['mean_gain']:.3f} "
+              f"nats per word ({by_group})")
         print(json.dumps({**{k: v for k, v in check.items() if k not in ("scores", "success", "results")},
-                          "sil_selection": sil, "grounding": grounding}))
+                          "sil_selection": sil, "grounding": grounding, "grounding_same_house": within}))
     elif args.command == "evaluate":
         model = ctx.load_navigator(args.checkpoint)
         if args.mode == "beam":

@@ -20,7 +20,9 @@ twice, so only the path decides.
 `grounding_gain` asks which words the speaker reads from the path at all: per token, the instruction's
 teacher-forced log-likelihood under its own reference path minus under the reference path of an
 episode in another house. A speaker that hears only a path's shape gains on "left" and "stop" and
-not on room or object names.
+not on room or object names. Against another house's path the gain also counts recognising the house
+(in this world a per-house offset of the features tells it); `partner="same_house"` compares with
+another path of the same house instead, which leaves only what the path itself shows.
 
 `sil_selection` asks what Self-Supervised Imitation needs: of the `samples` trajectories sampled per
 instruction, does the one with the best R_intr (the one SIL keeps) succeed more often than the
@@ -151,15 +153,33 @@ def other_house_partner(episodes: list, i: int) -> int:
     return i
 
 
+def same_house_partner(episodes: list, i: int) -> int:
+    """Index of the first episode after i (cyclically) in the same house on another path; i itself
+    when the house has no other path in the split."""
+    n = len(episodes)
+    for k in range(1, n):
+        j = (i + k) % n
+        if episodes[j].scan == episodes[i].scan and episodes[j].path_id != episodes[i].path_id:
+            return j
+    return i
+
+
+PARTNERS = {"other_house": other_house_partner, "same_house": same_house_partner}
+
+
 @torch.no_grad()
 def grounding_gain(ctx: Context, critic: MatchingCritic, split: str, top: int = 8,
-                   groups: dict[str, frozenset[str]] | None = None) -> dict:
-    """Mean gain per token of log p(w | w_<i, own reference path) over log p(w | w_<i, another house's
-    reference path), the mean over the tokens of each of `groups` (word_groups() by default), and the
-    words (seen >= MIN_WORD_COUNT times) with the largest and smallest mean gain."""
+                   groups: dict[str, frozenset[str]] | None = None, partner: str = "other_house") -> dict:
+    """Mean gain per token of log p(w | w_<i, own reference path) over log p(w | w_<i, the partner's
+    reference path: another house's, or another path of the same house with `partner="same_house"`),
+    the mean over the tokens of each of `groups` (word_groups() by default), and the words (seen >=
+    MIN_WORD_COUNT times) with the largest and smallest mean gain."""
+    if partner not in PARTNERS:
+        raise ValueError(f"grounding partner {partner!r} is not one of {sorted(PARTNERS)}")
     groups = word_groups() if groups is None else groups
     episodes = ctx.dataset.splits[split]
-    partner = [episodes[other_house_partner(episodes, i)] for i in range(len(episodes))]
+    pick = PARTNERS[partner]
+    partner_eps = [episodes[pick(episodes, i)] for i in range(len(episodes))]
     was = critic.training
     critic.eval()
     sums: dict[int, float] = {}
@@ -169,7 +189,7 @@ def grounding_gain(ctx: Context, critic: MatchingCritic, split: str, top: int = 
         tokens, lengths = token_batch(ctx, [e.instruction for e in chunk])
         with ctx.autocast():
             own = critic.token_log_probs(*teacher_trajectories(ctx.env, chunk, ctx.device), tokens, lengths).float()
-            other = critic.token_log_probs(*teacher_trajectories(ctx.env, partner[i:i + EVAL_CHUNK], ctx.device),
+            other = critic.token_log_probs(*teacher_trajectories(ctx.env, partner_eps[i:i + EVAL_CHUNK], ctx.device),
                                            tokens, lengths).float()
         gain = (own - other).cpu().numpy()
         ids = tokens.cpu().numpy()
@@ -186,7 +206,8 @@ def grounding_gain(ctx: Context, critic: MatchingCritic, split: str, top: int = 
         ids = [w for w in counts if ctx.vocab.words[w] in members]
         n = sum(counts[w] for w in ids)
         by_group[name] = {"tokens": n, "mean_gain": sum(sums[w] for w in ids) / n if n else float("nan")}
-    return {"split": split, "tokens": total, "mean_gain": sum(sums.values()) / max(total, 1), "groups": by_group,
+    return {"split": split, "partner": partner, "tokens": total, "mean_gain": sum(sums.values()) / max(total, 1),
+            "groups": by_group,
             "largest": [[w, round(g, 4)] for g, w in ranked[:top]],
             "smallest": [[w, round(g, 4)] for g, w in ranked[-top:][::-1]]}
 
