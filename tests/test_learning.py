@@ -152,8 +152,10 @@ def test_rl_samples_each_instruction_group_size_times(tiny_world: Path, tiny_mod
         assert len(words) == ctx.cfg.common.batch_size
         groups = [words[i:i + 4] for i in range(0, len(words), 4)]
         assert all(len(set(g)) == 1 for g in groups) and len({g[0] for g in groups}) > 1
-    with pytest.raises(ValueError, match="group_size=3"):
-        reinforce.train_rl(Context.create(small_config(tiny_world, tmp_path, "rl.group_size=3")), nav, critic, "x")
+    with pytest.raises(ValueError, match="group_size=3"):  # refused when the config loads, before any stage
+        small_config(tiny_world, tmp_path, "rl.group_size=3")
+    with pytest.raises(ValueError, match="group_size=0"):
+        small_config(tiny_world, tmp_path, "rl.group_size=0")
 
 
 def test_reinforce_loss_is_minus_advantage_times_log_prob() -> None:

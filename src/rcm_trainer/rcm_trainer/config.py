@@ -247,4 +247,7 @@ def check_ranges(cfg: TrainConfig) -> TrainConfig:
             raise ValueError(f"{key}.env_dropout must be in [0, 1), got {p}")
     if not 0.0 <= cfg.sil.speaker_weight <= 1.0:
         raise ValueError(f"sil.speaker_weight must be in [0, 1], got {cfg.sil.speaker_weight}")
+    if cfg.rl.group_size < 1 or cfg.common.batch_size % cfg.rl.group_size:
+        raise ValueError(f"rl.group_size={cfg.rl.group_size} must be >= 1 and divide common.batch_size="
+                         f"{cfg.common.batch_size}")
     return cfg

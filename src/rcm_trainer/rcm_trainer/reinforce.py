@@ -131,10 +131,7 @@ def train_rl(ctx: Context, model: Navigator, critic: MatchingCritic | None, stag
     cfg = ctx.cfg.rl
     if cfg.intrinsic and critic is None:
         raise ValueError("rl.intrinsic needs a matching critic")
-    group = cfg.group_size
-    if group < 1 or ctx.cfg.common.batch_size % group:
-        raise ValueError(f"rl.group_size={group} must be >= 1 and divide common.batch_size="
-                         f"{ctx.cfg.common.batch_size}")
+    group = cfg.group_size  # check_ranges made sure it divides the batch
     agent = ctx.agent(model)
     data = ctx.dataset.splits["train"] + list(extra or [])
     it = batches(data, ctx.cfg.common.batch_size // group, ctx.rng(stage))
