@@ -263,3 +263,23 @@ def test_cli_sets_the_training_paths_per_house(tmp_path: Path) -> None:
     train = json.loads((tmp_path / "w" / "R2R_train.json").read_text())
     houses = PRESETS["tiny"].train_houses
     assert len(train) == 9 * houses  # one R2R item (path) per sampled path; the preset draws 6
+
+
+def test_extra_training_houses_leave_the_unseen_houses_as_they_were(tmp_path: Path, tiny_world: Path) -> None:
+    import subprocess
+    import sys
+    bad = subprocess.run([sys.executable, "-m", "rcm_world.generate", "--preset", "tiny", "--out", str(tmp_path / "x"),
+                          "--extra-train-houses", "-1"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "--extra-train-houses -1" in bad.stderr
+    stats = generate(tmp_path / "w", replace(PRESETS["tiny"], extra_train_houses=2), seed=0, verbose=False)
+    assert stats["houses_per_role"]["train"] == PRESETS["tiny"].train_houses + 2
+
+    def items(folder: Path, split: str) -> list[dict]:
+        return json.loads((folder / f"R2R_{split}.json").read_text())
+
+    for split in ("val_unseen", "test"):  # the same houses, paths and instructions
+        assert items(tmp_path / "w", split) == items(tiny_world, split)
+    before = {i["scan"] for i in items(tiny_world, "train")}
+    after = {i["scan"] for i in items(tmp_path / "w", "train")}
+    assert before < after and len(after - before) == 2
+    assert not after & {i["scan"] for i in items(tiny_world, "val_unseen") + items(tiny_world, "test")}

@@ -61,12 +61,14 @@ class WorldPreset:
     unseen_paths_per_house: int
     render: RenderConfig = field(default_factory=RenderConfig)
     layout: LayoutConfig = field(default_factory=LayoutConfig)
+    extra_train_houses: int = 0  # more training houses, drawn after the unseen ones so those stay the same
     min_edges: int = 4
     max_edges: int = 7
     min_length: float = 5.0
     max_length: float = 20.0
 
 
+MAX_EXTRA_TRAIN_HOUSES = 1000  # bounds the CLI override (each house takes about a second to generate)
 MAX_TRAIN_PATHS_PER_HOUSE = 4096  # bounds the CLI override (432 per house writes 31104 instructions in 47 s)
 PRESETS = {
     # world v4: 216 training paths per house, 15552 instructions, R2R's training-set size (14025); v3
@@ -78,6 +80,13 @@ PRESETS = {
                         render=RenderConfig(feature_dim=32, hidden_dim=64),
                         layout=LayoutConfig(footprint_area=(70.0, 100.0), two_floor_area=(55.0, 70.0))),
 }
+
+
+def house_roles(preset: WorldPreset) -> list[str]:
+    """The split role of house index 0, 1, ...: a house's index fixes its layout, features and paths, so
+    the extra training houses come after the unseen ones, which stay those of the preset without them."""
+    return (["train"] * preset.train_houses + ["val_unseen"] * preset.unseen_houses
+            + ["test"] * preset.unseen_houses + ["train"] * preset.extra_train_houses)
 
 
 def scan_id(seed: int, index: int) -> str:
@@ -154,8 +163,8 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
     for old in (out_dir / "img_features").iterdir():
         old.unlink()
     encoder = FeatureEncoder(preset.render)
-    n_houses = preset.train_houses + 2 * preset.unseen_houses
-    roles = ["train"] * preset.train_houses + ["val_unseen"] * preset.unseen_houses + ["test"] * preset.unseen_houses
+    roles = house_roles(preset)
+    n_houses = len(roles)
     splits: dict[str, list[PathRecord]] = {s: [] for s in SPLITS}
     features = []
     scans, graphs, houses, house_features = [], [], [], []
@@ -279,6 +288,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--feature-dim", type=int, default=None, help="override the preset's D (e.g. 2048)")
     ap.add_argument("--train-paths-per-house", type=int, default=None,
                     help="override the preset's training paths per house (216 in default; val_seen is redrawn)")
+    ap.add_argument("--extra-train-houses", type=int, default=None,
+                    help="training houses beyond the preset's (drawn after its unseen houses, which stay the same)")
     ap.add_argument("--format", choices=("tsv", "hdf5"), default="tsv")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -294,6 +305,12 @@ def main(argv: list[str] | None = None) -> int:
                   f"1..{MAX_TRAIN_PATHS_PER_HOUSE}", file=sys.stderr)
             return 2
         preset = replace(preset, train_paths_per_house=args.train_paths_per_house)
+    if args.extra_train_houses is not None:
+        if not 0 <= args.extra_train_houses <= MAX_EXTRA_TRAIN_HOUSES:
+            print(f"rcm_world: --extra-train-houses {args.extra_train_houses} is outside 0..{MAX_EXTRA_TRAIN_HOUSES}",
+                  file=sys.stderr)
+            return 2
+        preset = replace(preset, extra_train_houses=args.extra_train_houses)
     try:
         generate(args.out, preset, args.seed, args.format, verbose=not args.quiet)
     except (OSError, DataError, ValueError) as e:
