@@ -67,6 +67,9 @@ def test_only_the_instruction_tells_the_plausible_paths_apart(default_world: tup
     assert g["control_top1_pct"] < 2 * g["chance_top1_pct"]
     assert g["goal_within_3m_pct"] > g["chance_within_3m_pct"] + 30
     assert g["control_within_3m_pct"] < g["chance_within_3m_pct"] + 10
+    # the turns alone take the listener a little above chance; the names carry most of the path
+    assert g["chance_within_3m_pct"] < g["turns_only_goal_within_3m_pct"] < g["names_only_goal_within_3m_pct"] - 20
+    assert g["names_only_top1_pct"] > 2 * g["turns_only_top1_pct"]
 
 
 def test_path_words_are_what_the_walker_perceives() -> None:
@@ -283,3 +286,13 @@ def test_extra_training_houses_leave_the_unseen_houses_as_they_were(tmp_path: Pa
     after = {i["scan"] for i in items(tmp_path / "w", "train")}
     assert before < after and len(after - before) == 2
     assert not after & {i["scan"] for i in items(tiny_world, "val_unseen") + items(tiny_world, "test")}
+
+
+def test_a_partial_listener_hears_only_its_words() -> None:
+    from rcm_world.grounding import PARTIAL_LISTENERS, _pick
+
+    heard = frozenset({"left", "kitchen"})
+    paths = [frozenset({"left", "bedroom"}), frozenset({"right", "kitchen"})]
+    assert _pick(heard, paths, PARTIAL_LISTENERS["turns_only"]).tolist() == [1.0, 0.0]
+    assert _pick(heard, paths, PARTIAL_LISTENERS["names_only"]).tolist() == [0.0, 1.0]
+    assert _pick(heard, paths).tolist() == [0.5, 0.5]  # the whole listener: one word each, a tie

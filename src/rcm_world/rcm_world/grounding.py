@@ -16,7 +16,9 @@ templates or its choice of events:
 Reported: alternatives per start, the listener's top-1 accuracy, how often its pick ends within 3 m
 of the true goal (the R2R success radius), chance for both, and a control that gives the listener
 an instruction of another path from a different start in the same house (which should score near
-chance). Pure python + numpy; no ROS.
+chance). The same listener also hears only the turn words (`TURN_WORDS`, restricted on both the
+instruction's and the paths' side) and only the names (rooms, objects and their attributes,
+stairs): what following the turns alone can reach, and what the names add. Pure python + numpy; no ROS.
 """
 
 from __future__ import annotations
@@ -58,6 +60,8 @@ def _grounded_vocabulary() -> frozenset[str]:
 
 GROUNDED = _grounded_vocabulary()
 AROUND_WORDS = frozenset(("around", "u-turn", "back"))
+TURN_WORDS = frozenset(("left", "right", "around", "u-turn", "back", "up", "down"))
+PARTIAL_LISTENERS = {"turns_only": TURN_WORDS, "names_only": GROUNDED - TURN_WORDS}
 
 
 class PathDescriber:
@@ -126,19 +130,29 @@ class GroundingTally:
     chance_within: float = 0.0
     control_top1: float = 0.0
     control_within: float = 0.0
+    partial_top1: dict[str, float] = field(default_factory=lambda: dict.fromkeys(PARTIAL_LISTENERS, 0.0))
+    partial_within: dict[str, float] = field(default_factory=lambda: dict.fromkeys(PARTIAL_LISTENERS, 0.0))
 
     def summary(self) -> dict:
         pct, cpct = 100.0 / max(self.n, 1), 100.0 / max(self.n_control, 1)
-        return {"instructions": self.n, "control_instructions": self.n_control,
-                "alternatives_per_start_median": float(np.median(self.alternatives or [0])),
-                "alternatives_per_start_min": int(min(self.alternatives or [0])),
-                "top1_pct": self.top1 * pct, "goal_within_3m_pct": self.within * pct,
-                "chance_top1_pct": self.chance_top1 * pct, "chance_within_3m_pct": self.chance_within * pct,
-                "control_top1_pct": self.control_top1 * cpct, "control_within_3m_pct": self.control_within * cpct}
+        out = {"instructions": self.n, "control_instructions": self.n_control,
+               "alternatives_per_start_median": float(np.median(self.alternatives or [0])),
+               "alternatives_per_start_min": int(min(self.alternatives or [0])),
+               "top1_pct": self.top1 * pct, "goal_within_3m_pct": self.within * pct,
+               "chance_top1_pct": self.chance_top1 * pct, "chance_within_3m_pct": self.chance_within * pct,
+               "control_top1_pct": self.control_top1 * cpct, "control_within_3m_pct": self.control_within * cpct}
+        for k in PARTIAL_LISTENERS:
+            out[f"{k}_top1_pct"] = self.partial_top1[k] * pct
+            out[f"{k}_goal_within_3m_pct"] = self.partial_within[k] * pct
+        return out
 
 
-def _pick(instruction: frozenset[str], described: list[frozenset[str]]) -> np.ndarray:
-    """Share of the listener's credit each alternative gets (ties split it)."""
+def _pick(instruction: frozenset[str], described: list[frozenset[str]], keep: frozenset[str] | None = None
+          ) -> np.ndarray:
+    """Share of the listener's credit each alternative gets (ties split it); with `keep`, the listener
+    hears only those words, in the instruction and in what each path shows."""
+    if keep is not None:
+        instruction, described = instruction & keep, [d & keep for d in described]
     scores = np.array([_jaccard(instruction, d) for d in described])
     best = scores >= scores.max() - 1e-12
     return best / best.sum()
@@ -169,10 +183,15 @@ def measure(houses: list[House], graphs: list[NavGraph], episodes: list[tuple[in
         others = [k for k in by_house[h] if episodes[k][1][0] != path[0]]
         tally.alternatives.append(len(goals))
         for text in instructions:
-            credit = _pick(frozenset(tokens(text)) & GROUNDED, described)
+            heard = frozenset(tokens(text)) & GROUNDED
+            credit = _pick(heard, described)
             tally.n += 1
             tally.top1 += float(credit @ truth)
             tally.within += float(credit @ near)
+            for name, keep in PARTIAL_LISTENERS.items():
+                part = _pick(heard, described, keep)
+                tally.partial_top1[name] += float(part @ truth)
+                tally.partial_within[name] += float(part @ near)
             tally.chance_top1 += 1.0 / len(goals)
             tally.chance_within += float(near.mean())
             if others:  # control: an instruction written for a path from another start
@@ -191,5 +210,7 @@ def format_grounding(g: dict) -> str:
             f"plausible paths per start; a word-overlap listener picks the true path {g['top1_pct']:.1f} % "
             f"(chance {g['chance_top1_pct']:.1f} %, another path's instruction {g['control_top1_pct']:.1f} %) "
             f"and ends within {SUCCESS_DISTANCE:.0f} m of the goal {g['goal_within_3m_pct']:.1f} % "
-            f"(chance {g['chance_within_3m_pct']:.1f} %, other instruction {g['control_within_3m_pct']:.1f} %)")
+            f"(chance {g['chance_within_3m_pct']:.1f} %, other instruction {g['control_within_3m_pct']:.1f} %); "
+            f"hearing only the turns {g['turns_only_goal_within_3m_pct']:.1f} %, only the names "
+            f"{g['names_only_goal_within_3m_pct']:.1f} %")
 
