@@ -45,6 +45,9 @@ def tokens(text: str) -> list[str]:
     return [w for w in "".join(c.lower() if c.isalnum() or c in "-'" else " " for c in text).split() if w]
 
 
+TURN_WORDS = frozenset(("left", "right", "around", "u-turn", "back", "up", "down"))  # turns, and up / down stairs
+
+
 def _grounded_vocabulary() -> frozenset[str]:
     """Words that name something a walker can perceive: regions, objects, attributes, turns, stairs."""
     words: set[str] = set()
@@ -54,13 +57,12 @@ def _grounded_vocabulary() -> frozenset[str]:
         words.update(w for n in c.synonyms for w in tokens(n))
     for group in (lx.COLOURS, lx.MATERIALS, lx.SIZES, lx.STYLES):
         words.update(group)
-    words.update(("left", "right", "around", "u-turn", "back", "up", "down"))
+    words.update(TURN_WORDS)
     return frozenset(words - {"room", "area", "the", "of"})  # generic parts of region names
 
 
 GROUNDED = _grounded_vocabulary()
 AROUND_WORDS = frozenset(("around", "u-turn", "back"))
-TURN_WORDS = frozenset(("left", "right", "around", "u-turn", "back", "up", "down"))
 PARTIAL_LISTENERS = {"turns_only": TURN_WORDS, "names_only": GROUNDED - TURN_WORDS}
 
 
