@@ -142,26 +142,28 @@ def _scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tensor, ..
     return length_normalised(own, lengths).cpu(), contrast.cpu().numpy(), ((ref - own) / per_word).cpu().numpy()
 
 
+def _first_after(episodes: list, i: int, offset: int, accept) -> int:
+    """Index of the first episode j = i + offset, i + offset + 1, ... (cyclically) that `accept`s; i
+    itself when none does."""
+    n = len(episodes)
+    for k in range(n):
+        j = (i + offset + k) % n
+        if accept(episodes[j]):
+            return j
+    return i
+
+
 def other_house_partner(episodes: list, i: int) -> int:
     """Index of the first episode after i (cyclically, starting half the split away) in another house;
     i itself when the split has one house."""
-    n = len(episodes)
-    for k in range(n):
-        j = (i + n // 2 + k) % n
-        if episodes[j].scan != episodes[i].scan:
-            return j
-    return i
+    return _first_after(episodes, i, len(episodes) // 2, lambda e: e.scan != episodes[i].scan)
 
 
 def same_house_partner(episodes: list, i: int) -> int:
     """Index of the first episode after i (cyclically) in the same house on another path; i itself
     when the house has no other path in the split."""
-    n = len(episodes)
-    for k in range(1, n):
-        j = (i + k) % n
-        if episodes[j].scan == episodes[i].scan and episodes[j].path_id != episodes[i].path_id:
-            return j
-    return i
+    me = episodes[i]
+    return _first_after(episodes, i, 1, lambda e: e.scan == me.scan and e.path_id != me.path_id)
 
 
 PARTNERS = {"other_house": other_house_partner, "same_house": same_house_partner}
