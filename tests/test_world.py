@@ -289,10 +289,11 @@ def test_extra_training_houses_leave_the_unseen_houses_as_they_were(tmp_path: Pa
 
 
 def test_a_partial_listener_hears_only_its_words() -> None:
-    from rcm_world.grounding import PARTIAL_LISTENERS, _pick
+    from rcm_world.grounding import PARTIAL_LISTENERS, _pick, partial_descriptions
 
     heard = frozenset({"left", "kitchen"})
     paths = [frozenset({"left", "bedroom"}), frozenset({"right", "kitchen"})]
-    assert _pick(heard, paths, PARTIAL_LISTENERS["turns_only"]).tolist() == [1.0, 0.0]
-    assert _pick(heard, paths, PARTIAL_LISTENERS["names_only"]).tolist() == [0.0, 1.0]
+    partial = partial_descriptions(paths)
+    assert _pick(heard & PARTIAL_LISTENERS["turns_only"], partial["turns_only"]).tolist() == [1.0, 0.0]
+    assert _pick(heard & PARTIAL_LISTENERS["names_only"], partial["names_only"]).tolist() == [0.0, 1.0]
     assert _pick(heard, paths).tolist() == [0.5, 0.5]  # the whole listener: one word each, a tie

@@ -149,12 +149,15 @@ class GroundingTally:
         return out
 
 
-def _pick(instruction: frozenset[str], described: list[frozenset[str]], keep: frozenset[str] | None = None
-          ) -> np.ndarray:
-    """Share of the listener's credit each alternative gets (ties split it); with `keep`, the listener
-    hears only those words, in the instruction and in what each path shows."""
-    if keep is not None:
-        instruction, described = instruction & keep, [d & keep for d in described]
+def partial_descriptions(described: list[frozenset[str]]) -> dict[str, list[frozenset[str]]]:
+    """What each of `PARTIAL_LISTENERS` hears of each plausible path's words (once per path: the path's
+    three instructions share them)."""
+    return {name: [d & keep for d in described] for name, keep in PARTIAL_LISTENERS.items()}
+
+
+def _pick(instruction: frozenset[str], described: list[frozenset[str]]) -> np.ndarray:
+    """Share of the listener's credit each alternative gets (ties split it). A partial listener is
+    given the instruction's words and `partial_descriptions` restricted to its own words."""
     scores = np.array([_jaccard(instruction, d) for d in described])
     best = scores >= scores.max() - 1e-12
     return best / best.sum()
@@ -180,6 +183,7 @@ def measure(houses: list[House], graphs: list[NavGraph], episodes: list[tuple[in
         paths.setdefault(path[-1], list(path))
         goals = list(paths)
         described = [describer.words([describer.to_house[i] for i in p], heading) for p in paths.values()]
+        partial = partial_descriptions(described)
         near = graph.distances[path[-1], goals] < SUCCESS_DISTANCE
         truth = np.array([g == path[-1] for g in goals])
         others = [k for k in by_house[h] if episodes[k][1][0] != path[0]]
@@ -191,7 +195,7 @@ def measure(houses: list[House], graphs: list[NavGraph], episodes: list[tuple[in
             tally.top1 += float(credit @ truth)
             tally.within += float(credit @ near)
             for name, keep in PARTIAL_LISTENERS.items():
-                part = _pick(heard, described, keep)
+                part = _pick(heard & keep, partial[name])
                 tally.partial_top1[name] += float(part @ truth)
                 tally.partial_within[name] += float(part @ near)
             tally.chance_top1 += 1.0 / len(goals)
