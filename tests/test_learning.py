@@ -749,6 +749,59 @@ def test_reference_wins_and_gap_are_zero_for_a_critic_blind_to_the_path(tiny_wor
     assert trained["reference_gap"] > 1e-3
 
 
+def test_the_instruction_prior_never_reads_the_path_and_calibrates_the_critic_check(
+        tiny_world: Path, tiny_models: dict, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """A speaker trained with critic.blind gives one log p(X) whatever the path (views, actions or
+    length); critic-check with it as --prior scores log R_intr minus log p(X) / |X|; each of the two
+    kinds of speaker is refused where the other is expected, in one line naming the file."""
+    from rcm_trainer.cli import main
+    from rcm_trainer.context import Context
+    from rcm_trainer.critic_check import critic_separation
+    from rcm_trainer.critic_stage import pretrain_critic
+
+    torch.manual_seed(0)
+    blind = MatchingCritic(CriticConfig(9, 4, 8, 16, 8, 16, 16, 0.0, blind=True)).eval()
+    tokens, lengths = torch.tensor([[4, 5, 6, EOS], [7, EOS, PAD, PAD]]), torch.tensor([4, 2])
+    with torch.no_grad():
+        one = blind.instruction_log_prob(torch.randn(2, 3, 36, 132), torch.randn(2, 3, 132), torch.tensor([3, 2]),
+                                         tokens, lengths)
+        other = blind.instruction_log_prob(torch.randn(2, 5, 36, 132), torch.randn(2, 5, 132), torch.tensor([5, 1]),
+                                           tokens, lengths)
+    torch.testing.assert_close(one, other)
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "critic.blind=true", "critic.iterations=6"))
+    prior, info = pretrain_critic(ctx)
+    assert prior.cfg.blind and np.isfinite(info["val_seen_perplexity"])
+    ctx.save(tmp_path / "prior.pt", "critic", prior)
+    nav, critic = ctx.load_navigator(tiny_models["navigator"]), ctx.load_critic(tiny_models["critic"])
+    check = critic_separation(ctx, nav, critic, "val_unseen", ctx.load_critic(tmp_path / "prior.pt", blind=True))
+    assert np.isnan(check["auc_calibrated"]) or 0.0 <= check["auc_calibrated"] <= 1.0
+    episodes = ctx.dataset.splits["val_unseen"]
+    tok, lens = ctx.vocab.batch([e.instruction for e in episodes])
+    b, d = len(episodes), prior.cfg.input_dim
+    with torch.no_grad(), ctx.autocast():  # the check's precision (bf16 where the CPU has it)
+        per_word = prior.instruction_log_prob(torch.zeros(b, 1, 36, d), torch.zeros(b, 1, d), torch.ones(b).long(),
+                                              torch.from_numpy(tok), torch.from_numpy(lens)) / torch.from_numpy(lens)
+    np.testing.assert_allclose(check["calibrated_scores"], np.log(check["scores"]) - per_word.float().numpy(),
+                               atol=1e-5)
+    assert "auc_calibrated" not in critic_separation(ctx, nav, critic, "val_unseen")
+
+    with pytest.raises(ValueError, match="prior.pt: a path-blind instruction prior"):
+        ctx.load_critic(tmp_path / "prior.pt")
+    common = ["--data", str(tiny_world), "--out", str(tmp_path), "--set", "common.progress=false"]
+    nav_path, critic_path = str(tiny_models["navigator"]), str(tiny_models["critic"])
+    for argv, named in ((["critic-check", "--checkpoint", nav_path, "--critic", critic_path, "--prior", critic_path],
+                         "not an instruction prior"),
+                        (["rl", "--init", nav_path, "--critic", str(tmp_path / "prior.pt"), "--save",
+                          str(tmp_path / "r.pt")], "not a matching critic"),
+                        (["pipeline", "--seeds", "0", "--results", str(tmp_path / "res"), "--set", "critic.blind=true"],
+                         "critic.blind=true trains the instruction prior")):
+        assert main(argv + common) == 1, argv
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and named in err, (argv, err)
+    assert not (tmp_path / "r.pt").exists()
+
+
 def test_grounding_gain_is_zero_for_a_path_blind_critic_and_pairs_other_houses(tiny_world: Path, tiny_models: dict,
                                                                                 tmp_path: Path) -> None:
     from rcm_trainer.context import Context

@@ -9,6 +9,11 @@ R_intr = p_beta(X | tau) ** (1 / |X|): the geometric mean of the per-word probab
 visited panorama and reads the attended view with the word. Through {h_t} alone the speaker hardly
 learns room and object names (they are hardly more likely under the instruction's own path than
 under a path of another house); README, "What the matching critic reads", has the measurement.
+
+`blind` makes the same model the instruction prior p(X): it reads one zero step whatever the path,
+so it learns only which instructions are likely. It is not R_intr: `critic_check` subtracts its
+per-word log-likelihood from the critic's, which removes how predictable an instruction is from the
+score (a diagnostic; README, "A calibrated matching score").
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ class CriticConfig:
     attention_dim: int = K.HIDDEN
     dropout: float = K.DROPOUT
     view_context: bool = False  # the decoder also attends over every view of the path
+    blind: bool = False  # the instruction prior p(X): the path is never read
 
     @property
     def input_dim(self) -> int:
@@ -71,6 +77,10 @@ class MatchingCritic(nn.Module):
                ) -> tuple[SpeakerMemory, tuple[torch.Tensor, torch.Tensor]]:
         """panoramas [B, T, 36, D+128], actions [B, T, D+128] (the action taken at each step),
         steps [B] valid lengths -> (what the decoder attends over, the final state)."""
+        if self.cfg.blind:  # one zero step: neither the views nor the path's length reach the decoder
+            panoramas = panoramas.new_zeros((panoramas.shape[0], 1) + tuple(panoramas.shape[2:]))
+            actions = actions.new_zeros((actions.shape[0], 1, actions.shape[2]))
+            steps = torch.ones_like(steps)
         b, t = panoramas.shape[:2]
         mask = torch.arange(t, device=panoramas.device)[None, :] < steps.to(panoramas.device)[:, None]
         panoramas = self.drop(panoramas.to(compute_dtype(panoramas)))  # cast once, not per use

@@ -36,6 +36,7 @@ critic:
   view_context: true
   dropout: 0.5
   env_dropout: 0.0
+  blind: false
 augment:
   enabled: true
   paths_per_house: 24

@@ -88,6 +88,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--critic", type=Path, required=True)
     p.add_argument("--split", default="val_unseen")
     p.add_argument("--plot", type=Path, help="write the ROC curve here (PNG)")
+    p.add_argument("--prior", type=Path, help="an instruction prior (a speaker trained with critic.blind=true): "
+                                              "also the AUC of log p(X | tau) - log p(X) per word")
     p = sub.add_parser("export", help="store a checkpoint with float16 weights (what the nodes ship)")
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--kind", choices=("navigator", "critic"), required=True)
@@ -190,11 +192,13 @@ def _run(args: argparse.Namespace, cfg) -> int:
     elif args.command == "critic-check":
         from .critic_check import critic_separation, grounding_gain, sil_selection
         navigator, critic = ctx.load_navigator(args.checkpoint), ctx.load_critic(args.critic)
-        check = critic_separation(ctx, navigator, critic, args.split)
+        prior = ctx.load_critic(args.prior, blind=True) if args.prior else None
+        check = critic_separation(ctx, navigator, critic, args.split, prior)
+        calibrated = (f"; calibrated by the prior {check['auc_calibrated']:.3f}" if prior is not None else "")
         print(f"{args.split}: ROC AUC of R_intr {check['auc']:.3f} ({check['successes']} successes of "
               f"{check['episodes']}; mean R_intr {check['mean_r_success']:.3f} success, "
               f"{check['mean_r_failure']:.3f} failure); against the house's other trajectories "
-              f"{check['auc_contrast']:.3f}; on failures the reference path out-scores the failed one in "
+              f"{check['auc_contrast']:.3f}{calibrated}; on failures the reference path out-scores the failed one in "
               f"{100 * check['reference_wins']:.1f} % (mean gap {check['reference_gap']:.3f} nats per word)")
         if args.plot:
             from .plots import critic_roc
@@ -216,7 +220,8 @@ def _run(args: argparse.Namespace, cfg) -> int:
         by_group = ", ".join(f"{k} {g['mean_gain']:+.3f}" for k, g in within["groups"].items())
         print(f"{args.split}: the own path over another path of the same house adds {within['mean_gain']:.3f} "
               f"nats per word ({by_group})")
-        print(json.dumps({**{k: v for k, v in check.items() if k not in ("scores", "success", "results")},
+        print(json.dumps({**{k: v for k, v in check.items()
+                             if k not in ("scores", "success", "results", "calibrated_scores")},
                           "sil_selection": sil, "grounding": grounding, "grounding_same_house": within}))
     elif args.command == "evaluate":
         model = ctx.load_navigator(args.checkpoint)

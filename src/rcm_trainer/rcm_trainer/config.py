@@ -79,6 +79,9 @@ class CriticStageConfig:
     dropout: float = K.DROPOUT  # the speaker's own (model.dropout is the navigator's)
     # > 0: also drop the same image channels along each whole training path (env_dropout; a deviation)
     env_dropout: float = 0.0
+    # true: train the instruction prior p(X) instead, a speaker that never reads the path
+    # (`rcm_train critic-check --prior`; rcm_core.critic)
+    blind: bool = False
 
 
 @dataclass

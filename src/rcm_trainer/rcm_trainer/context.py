@@ -110,14 +110,21 @@ class Context:
         m = self.cfg.model
         cfg = CriticConfig(len(self.vocab), self.dataset.feature_dim, m.embedding_dim, m.hidden,
                            m.history_attention_dim, m.hidden, m.hidden, self.cfg.critic.dropout,
-                           self.cfg.critic.view_context)
+                           self.cfg.critic.view_context, self.cfg.critic.blind)
         return MatchingCritic(cfg).to(self.device)
 
     def load_navigator(self, path: Path) -> Navigator:
         return self.load_with_extra(path, "navigator")[0]
 
-    def load_critic(self, path: Path) -> MatchingCritic:
-        return self.load_with_extra(path, "critic")[0]
+    def load_critic(self, path: Path, blind: bool = False) -> MatchingCritic:
+        """The matching critic in `path` (frozen); with `blind`, the instruction prior instead. Either
+        refuses the other, naming the file: a path-blind speaker cannot score paths."""
+        critic = self.load_with_extra(path, "critic")[0]
+        if critic.cfg.blind != blind:
+            raise ValueError(f"{path}: a path-blind instruction prior (critic.blind), not a matching critic" if
+                             critic.cfg.blind else f"{path}: a matching critic, not an instruction prior "
+                             "(train one with --set critic.blind=true)")
+        return critic
 
     def load_with_extra(self, path: Path, kind: str) -> tuple[torch.nn.Module, dict]:
         """The navigator or critic in `path`, on this device, and the `extra` fields saved with it. A

@@ -9,7 +9,10 @@ R_intr compares one path with one instruction, and some instructions are easier 
 others whatever the path. `auc_contrast` removes that: the score is the per-word log-likelihood of
 the instruction under the trajectory walked minus its mean under up to `ALTERNATIVES` other
 trajectories of the same house (the navigator's, for the instructions of other paths). It is a diagnostic, not
-the reward RL uses.
+the reward RL uses. `auc_calibrated` needs no other trajectory: given the instruction prior p(X) (a
+speaker trained blind to the path, `critic.blind`), the score is the per-word log-likelihood under
+the trajectory walked minus that under the prior, log p(X | tau) / |X| - log p(X) / |X|, a pointwise
+mutual information per word.
 
 `reference_wins`: on the episodes the navigator failed, the share where the critic finds the
 instruction more likely under the reference path than under the navigator's failed trajectory (a
@@ -37,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from rcm_core.conventions import EVAL_CHUNK, SUCCESS_DISTANCE
+from rcm_core.conventions import EVAL_CHUNK, NUM_VIEWS, SUCCESS_DISTANCE
 from rcm_core.critic import MatchingCritic, length_normalised
 from rcm_core.model import Navigator
 
@@ -87,14 +90,18 @@ def roc_points(scores: np.ndarray, positive: np.ndarray) -> tuple[np.ndarray, np
 
 
 @torch.no_grad()
-def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic, split: str) -> dict:
+def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic, split: str,
+                      prior: MatchingCritic | None = None) -> dict:
     """R_intr of `navigator`'s greedy trajectories on `split`, by outcome, and its ROC AUC (with the
-    per-episode scores, outcomes and R2R results, in the split's order)."""
+    per-episode scores, outcomes and R2R results, in the split's order); with the instruction prior
+    `prior`, also the AUC of the calibrated score (`auc_calibrated`, and the scores)."""
+    if prior is not None and not prior.cfg.blind:
+        raise ValueError("the instruction prior must be a speaker trained blind to the path (critic.blind=true)")
     episodes = ctx.dataset.splits[split]
     agent = ctx.agent(navigator)
     was = navigator.training
     navigator.eval()
-    scores, contrast, success, results, reference = [], [], [], [], []
+    scores, contrast, success, results, reference, calibrated = [], [], [], [], [], []
     for i in range(0, len(episodes), EVAL_CHUNK):
         chunk = episodes[i:i + EVAL_CHUNK]
         ro = agent.rollout(ctx.env, chunk, "greedy", record_critic=True)
@@ -103,13 +110,19 @@ def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic
         scores.append(r_intr)
         contrast.append(against_others)
         reference.append(reference_gap)
+        if prior is not None:
+            calibrated.append(r_intr.log().numpy() - _per_word_log_prob(ctx, prior, chunk))
         success.append(ro.final_distance <= SUCCESS_DISTANCE)
         results += ro.results
     navigator.train(was)
     r = torch.cat(scores).numpy()
     ok = np.concatenate(success)
     gap = np.concatenate(reference)[~ok]  # on the failures
-    return {"split": split, "auc": roc_auc(r, ok), "auc_contrast": roc_auc(np.concatenate(contrast), ok),
+    extra = {}
+    if prior is not None:
+        c = np.concatenate(calibrated)
+        extra = {"auc_calibrated": roc_auc(c, ok), "calibrated_scores": c.tolist()}
+    return {"split": split, "auc": roc_auc(r, ok), "auc_contrast": roc_auc(np.concatenate(contrast), ok), **extra,
             "reference_wins": float((gap > 0).mean()) if len(gap) else float("nan"),
             "reference_gap": float(np.abs(gap).mean()) if len(gap) else float("nan"),
             "episodes": len(r), "successes": int(ok.sum()),
@@ -140,6 +153,17 @@ def _scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tensor, ..
     per_word = lengths.to(own.device).clamp(min=1)
     contrast = (own - alt / ALTERNATIVES) / per_word
     return length_normalised(own, lengths).cpu(), contrast.cpu().numpy(), ((ref - own) / per_word).cpu().numpy()
+
+
+def _per_word_log_prob(ctx: Context, prior: MatchingCritic, chunk: list) -> np.ndarray:
+    """log p(X) / |X| of each episode's instruction under the (path-blind) prior."""
+    tokens, lengths = token_batch(ctx, [e.instruction for e in chunk])
+    b, d = len(chunk), prior.cfg.input_dim
+    with ctx.autocast():  # the prior reads no path: one zero step stands for any
+        logp = prior.instruction_log_prob(torch.zeros(b, 1, NUM_VIEWS, d, device=ctx.device),
+                                          torch.zeros(b, 1, d, device=ctx.device), torch.ones(b, dtype=torch.long),
+                                          tokens, lengths)
+    return (logp.float() / lengths.to(logp.device).clamp(min=1)).cpu().numpy()
 
 
 def _first_after(episodes: list, i: int, offset: int, accept) -> int:

@@ -46,6 +46,9 @@ def _resumed(result: FitResult) -> float:
 
 
 def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=print) -> dict:
+    if cfg.critic.blind:
+        raise ValueError("critic.blind=true trains the instruction prior (rcm_train critic); the pipeline's "
+                         "stages need a matching critic that reads the path")
     summary = base_out / f"seed{seed}" / "summary.json"
     if summary.exists():
         log(f"[seed {seed}] finished earlier: {summary}")
