@@ -788,6 +788,9 @@ def test_the_instruction_prior_never_reads_the_path_and_calibrates_the_critic_ch
 
     with pytest.raises(ValueError, match="prior.pt: a path-blind instruction prior"):
         ctx.load_critic(tmp_path / "prior.pt")
+    from rcm_critic_node.scorer import TrajectoryScorer
+    with pytest.raises(CheckpointError, match="prior.pt: a path-blind instruction prior"):
+        TrajectoryScorer(tmp_path / "prior.pt")  # the critic node refuses it as well
     common = ["--data", str(tiny_world), "--out", str(tmp_path), "--set", "common.progress=false"]
     nav_path, critic_path = str(tiny_models["navigator"]), str(tiny_models["critic"])
     for argv, named in ((["critic-check", "--checkpoint", nav_path, "--critic", critic_path, "--prior", critic_path],

@@ -13,7 +13,7 @@ under a path of another house); README, "What the matching critic reads", has th
 `blind` makes the same model the instruction prior p(X): it reads one zero step whatever the path,
 so it learns only which instructions are likely. It is not R_intr: `critic_check` subtracts its
 per-word log-likelihood from the critic's, which removes how predictable an instruction is from the
-score (a diagnostic; README, "A calibrated matching score").
+score (a diagnostic; README, "The instruction prior, and the speaker of pipeline v11").
 """
 
 from __future__ import annotations
