@@ -25,6 +25,7 @@ import torch
 from torch import nn
 
 from . import conventions as K
+from .checkpoint import CheckpointError
 from .model import Attention, Dropout, TrajectoryCell, compute_dtype
 from .vocabulary import BOS, PAD
 
@@ -149,6 +150,16 @@ class MatchingCritic(nn.Module):
     def intrinsic_reward(self, panoramas, actions, steps, tokens, lengths) -> torch.Tensor:
         """R_intr = exp(mean_i log p(w_i | w_<i, tau)) per trajectory, in [0, 1]: [B]."""
         return length_normalised(self.instruction_log_prob(panoramas, actions, steps, tokens, lengths), lengths)
+
+
+def require_kind(critic: MatchingCritic, blind: bool, source: object) -> MatchingCritic:
+    """`critic` when it is the kind asked for (with `blind` the instruction prior, else a matching
+    critic); else CheckpointError naming `source`: a path-blind speaker cannot score paths."""
+    if critic.cfg.blind != blind:
+        raise CheckpointError(f"{source}: a path-blind instruction prior (critic.blind), not a matching critic"
+                              if critic.cfg.blind else f"{source}: a matching critic, not an instruction prior "
+                              "(train one with --set critic.blind=true)")
+    return critic
 
 
 def token_nll(token_log_probs: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:

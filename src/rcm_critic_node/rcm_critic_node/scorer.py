@@ -6,8 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-from rcm_core.checkpoint import CheckpointError, load_model
-from rcm_core.critic import CriticConfig, MatchingCritic, length_normalised
+from rcm_core.checkpoint import load_model
+from rcm_core.critic import CriticConfig, MatchingCritic, length_normalised, require_kind
 from rcm_core.model import resolve_device
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "assets" / "critic_default.pt"
@@ -19,8 +19,7 @@ class TrajectoryScorer:
     def __init__(self, checkpoint: Path | None = None, device: str = "cpu") -> None:
         self.path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         model, self.vocab, blob = load_model(self.path, "critic", MatchingCritic, CriticConfig)
-        if model.cfg.blind:
-            raise CheckpointError(f"{self.path}: a path-blind instruction prior (critic.blind), not a matching critic")
+        require_kind(model, False, self.path)
         self.device = resolve_device(device)
         self.model = model.to(self.device).float().eval()
         self.feature_dim = int(blob["feature_dim"])

@@ -19,7 +19,7 @@ import torch
 import torch.distributed as dist
 from rcm_core.checkpoint import load_model, save_checkpoint
 from rcm_core.conventions import SPLITS
-from rcm_core.critic import CriticConfig, MatchingCritic
+from rcm_core.critic import CriticConfig, MatchingCritic, require_kind
 from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.env import PanoramicEnv
 from rcm_core.metrics import evaluate, parse_results
@@ -119,12 +119,7 @@ class Context:
     def load_critic(self, path: Path, blind: bool = False) -> MatchingCritic:
         """The matching critic in `path` (frozen); with `blind`, the instruction prior instead. Either
         refuses the other, naming the file: a path-blind speaker cannot score paths."""
-        critic = self.load_with_extra(path, "critic")[0]
-        if critic.cfg.blind != blind:
-            raise ValueError(f"{path}: a path-blind instruction prior (critic.blind), not a matching critic" if
-                             critic.cfg.blind else f"{path}: a matching critic, not an instruction prior "
-                             "(train one with --set critic.blind=true)")
-        return critic
+        return require_kind(self.load_with_extra(path, "critic")[0], blind, path)
 
     def load_with_extra(self, path: Path, kind: str) -> tuple[torch.nn.Module, dict]:
         """The navigator or critic in `path`, on this device, and the `extra` fields saved with it. A

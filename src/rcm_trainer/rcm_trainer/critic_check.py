@@ -41,7 +41,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 from rcm_core.conventions import EVAL_CHUNK, NUM_VIEWS, SUCCESS_DISTANCE
-from rcm_core.critic import MatchingCritic, length_normalised
+from rcm_core.critic import MatchingCritic, length_normalised, require_kind
 from rcm_core.model import Navigator
 
 from .context import Context
@@ -95,8 +95,8 @@ def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic
     """R_intr of `navigator`'s greedy trajectories on `split`, by outcome, and its ROC AUC (with the
     per-episode scores, outcomes and R2R results, in the split's order); with the instruction prior
     `prior`, also the AUC of the calibrated score (`auc_calibrated`, and the scores)."""
-    if prior is not None and not prior.cfg.blind:
-        raise ValueError("the instruction prior must be a speaker trained blind to the path (critic.blind=true)")
+    if prior is not None:
+        require_kind(prior, True, "the instruction prior")
     episodes = ctx.dataset.splits[split]
     agent = ctx.agent(navigator)
     was = navigator.training
@@ -106,12 +106,13 @@ def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic
         chunk = episodes[i:i + EVAL_CHUNK]
         ro = agent.rollout(ctx.env, chunk, "greedy", record_critic=True)
         walked = agent.rollout(ctx.env, chunk, "teacher", record_critic=True)  # the reference paths
-        r_intr, against_others, reference_gap = _scores(ctx, critic, ro.critic_inputs(), walked.critic_inputs(), chunk)
+        r_intr, against_others, reference_gap, against_prior = _scores(ctx, critic, ro.critic_inputs(),
+                                                                       walked.critic_inputs(), chunk, prior)
         scores.append(r_intr)
         contrast.append(against_others)
         reference.append(reference_gap)
         if prior is not None:
-            calibrated.append(r_intr.log().numpy() - _per_word_log_prob(ctx, prior, chunk))
+            calibrated.append(against_prior)
         success.append(ro.final_distance <= SUCCESS_DISTANCE)
         results += ro.results
     navigator.train(was)
@@ -132,11 +133,13 @@ def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic
 
 
 def _scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tensor, ...],
-            reference: tuple[torch.Tensor, ...], chunk: list) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+            reference: tuple[torch.Tensor, ...], chunk: list, prior: MatchingCritic | None = None
+            ) -> tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray | None]:
     """Per episode, from one pass over its own trajectory (`inputs`): R_intr; the mean log p(w | tau)
     minus its mean over up to ALTERNATIVES other trajectories of the chunk in the same house, of other
-    paths (0 where there is none); and the mean log p(w | tau) under the reference path (`reference`)
-    minus that under the trajectory walked."""
+    paths (0 where there is none); the mean log p(w | tau) under the reference path (`reference`)
+    minus that under the trajectory walked; and with the instruction `prior`, the mean log p(w | tau)
+    minus the mean log p(w) (else None)."""
     panoramas, actions, steps = inputs
     tokens, lengths = token_batch(ctx, [e.instruction for e in chunk])
     was = critic.training
@@ -149,21 +152,18 @@ def _scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tensor, ..
         for k in range(ALTERNATIVES):
             pick = torch.tensor([o[(i + k * 7) % len(o)] if o else i for i, o in enumerate(others)])
             alt += critic.instruction_log_prob(panoramas[pick], actions[pick], steps[pick], tokens, lengths).float()
+        blind = None
+        if prior is not None:  # the prior reads no path: one zero step stands for any
+            b, d = len(chunk), prior.cfg.input_dim
+            blind = prior.instruction_log_prob(torch.zeros(b, 1, NUM_VIEWS, d, device=own.device),
+                                               torch.zeros(b, 1, d, device=own.device),
+                                               torch.ones(b, dtype=torch.long), tokens, lengths).float()
     critic.train(was)
     per_word = lengths.to(own.device).clamp(min=1)
     contrast = (own - alt / ALTERNATIVES) / per_word
-    return length_normalised(own, lengths).cpu(), contrast.cpu().numpy(), ((ref - own) / per_word).cpu().numpy()
-
-
-def _per_word_log_prob(ctx: Context, prior: MatchingCritic, chunk: list) -> np.ndarray:
-    """log p(X) / |X| of each episode's instruction under the (path-blind) prior."""
-    tokens, lengths = token_batch(ctx, [e.instruction for e in chunk])
-    b, d = len(chunk), prior.cfg.input_dim
-    with ctx.autocast():  # the prior reads no path: one zero step stands for any
-        logp = prior.instruction_log_prob(torch.zeros(b, 1, NUM_VIEWS, d, device=ctx.device),
-                                          torch.zeros(b, 1, d, device=ctx.device), torch.ones(b, dtype=torch.long),
-                                          tokens, lengths)
-    return (logp.float() / lengths.to(logp.device).clamp(min=1)).cpu().numpy()
+    calibrated = None if blind is None else ((own - blind) / per_word).cpu().numpy()
+    return (length_normalised(own, lengths).cpu(), contrast.cpu().numpy(), ((ref - own) / per_word).cpu().numpy(),
+            calibrated)
 
 
 def _first_after(episodes: list, i: int, offset: int, accept) -> int:
