@@ -928,6 +928,38 @@ def test_sil_keeps_the_trajectory_the_reranking_puts_first() -> None:
     assert picks(words, ro, r_close, 3, 1.0).tolist() == [1, 0] and picks(words, ro, r_close, 3, 0.5).tolist() == [0, 0]
 
 
+def test_sil_rounds_keep_each_instructions_best_trajectory_of_any_round(tiny_world: Path, tiny_models: dict,
+                                                                         tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.sil import BufferEntry, goal_free, merge, train_sil
+
+    from rcm_trainer.config import load_config
+
+    ep = goal_free(Context.create(small_config(tiny_world, tmp_path / "m")).dataset.splits["val_unseen"][0])
+    a, b, c = BufferEntry(ep, (1, 0), 0.3), BufferEntry(ep, (2, 0), 0.5), BufferEntry(ep, (3, 0), 0.3)
+    assert merge({"x": a}, {"x": b, "y": c}) == {"x": b, "y": c}
+    assert merge({"x": b}, {"x": a}) == {"x": b} and merge({"x": a}, {"x": c}) == {"x": a}  # ties keep the earlier
+
+    def run(rounds: int, out: Path):
+        ctx = Context.create(small_config(tiny_world, out, "sil.iterations=4", "sil.samples=3", f"sil.rounds={rounds}"))
+        nav = ctx.load_navigator(tiny_models["navigator"])
+        result, info = train_sil(ctx, nav, ctx.load_critic(tiny_models["critic"]), "sil", "val_unseen")
+        logged = [json.loads(line) for line in (out / "sil.log.jsonl").read_text().splitlines()]
+        return nav, result, info, [r for r in logged if "round" in r]
+
+    nav1, one, info1, log1 = run(1, tmp_path / "one")
+    nav3, three, info3, log3 = run(3, tmp_path / "three")
+    assert one.iterations == 4 and three.iterations == 12 and info3["rounds"] == 3
+    assert [r["round"] for r in log3] == [1, 2, 3]
+    assert log3[0]["mean_best_r_intr"] == log1[0]["mean_best_r_intr"]  # round 1 is the single exploration
+    best = [r["mean_best_r_intr"] for r in log3]
+    assert best[0] <= best[1] <= best[2] and best[2] > best[0]  # later rounds only replace by a better R_intr
+    assert sum(r["replaced"] for r in log3[1:]) > 0 and log3[0]["replaced"] == 0
+    assert any(not torch.equal(p, q) for p, q in zip(nav1.state_dict().values(), nav3.state_dict().values()))
+    with pytest.raises(ValueError, match="sil.rounds"):
+        load_config(sets=["sil.rounds=0"])
+
+
 def test_sampling_temperature_sharpens_towards_greedy_and_is_checked(tiny_world: Path, tiny_models: dict,
                                                                      tmp_path: Path) -> None:
     from rcm_trainer.context import Context

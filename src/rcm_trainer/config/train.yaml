@@ -77,6 +77,7 @@ sil:
   explore_limit: 384
   speaker_weight: 1.0
   temperature: 1.0
+  rounds: 1
   patience: 4
   weight_decay: 0.0005
 inference:

@@ -153,6 +153,9 @@ class SILConfig:
     # (the best R_intr); below 1 a deviation, beam search's re-ranking (sil.py)
     speaker_weight: float = 1.0
     temperature: float = 1.0  # exploration samples from softmax(logits / T): 1 = the policy (the paper)
+    # exploration + fine-tuning rounds, the buffer keeping each instruction's best R_intr of any round:
+    # 1 = one exploration (the paper as the pipeline ran it); more, a deviation (sil.py)
+    rounds: int = 1
     patience: int = 4
     weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
 
@@ -248,6 +251,8 @@ def check_ranges(cfg: TrainConfig) -> TrainConfig:
         p = getattr(cfg, key).env_dropout
         if not 0.0 <= p < 1.0:
             raise ValueError(f"{key}.env_dropout must be in [0, 1), got {p}")
+    if not 1 <= cfg.sil.rounds <= 100:
+        raise ValueError(f"sil.rounds must be in 1..100, got {cfg.sil.rounds}")
     if not 0.0 <= cfg.sil.speaker_weight <= 1.0:
         raise ValueError(f"sil.speaker_weight must be in [0, 1], got {cfg.sil.speaker_weight}")
     if cfg.rl.group_size < 1 or cfg.common.batch_size % cfg.rl.group_size:

@@ -10,6 +10,10 @@ The exploration sees only what an agent without demonstrations has: the scan, th
 the initial heading and the instruction. Episodes are stripped of their paths and goals before
 they reach the environment (`goal_free`).
 Fine-tuning: L_sil = -R_intr log pi(a^_t | s_t) on the stored actions (lr 1e-5).
+With `sil.rounds` R > 1 (a deviation; 1 = one exploration, as the pipeline always ran) exploration and
+fine-tuning alternate R times: each round explores with the policy the last round left, and the buffer
+keeps per instruction the trajectory with the best R_intr found in any round (self-imitation's
+best-so-far buffer), so later rounds imitate walks at least as well matched as the first round's.
 SIL (train) explores train instructions and stops early on the selection split; SIL (unseen) explores
 val_unseen or test instructions and runs a fixed number of iterations, since model selection on the
 explored split would read its goals.
@@ -31,6 +35,8 @@ from rcm_core.rollout import NavigatorAgent, Rollout
 from .context import Context, FitResult, batches, fit
 from .critic_stage import critic_scores
 from .supervised import selection_score
+
+ROUND_SEED_STEP = 1000  # each round's exploration draws from seed + k * this
 
 
 @dataclass(frozen=True)
@@ -98,22 +104,45 @@ def sil_loss(agent: NavigatorAgent, ctx: Context, batch: list[BufferEntry]) -> t
     return (torch.stack(ro.target_nll) * mask * weight).sum() / len(batch)
 
 
+def merge(buffer: dict[str, BufferEntry], found: dict[str, BufferEntry]) -> dict[str, BufferEntry]:
+    """Per instruction, the entry with the higher R_intr of the two buffers (the earlier one on ties)."""
+    out = dict(buffer)
+    for key, entry in found.items():
+        if key not in out or entry.score > out[key].score:
+            out[key] = entry
+    return out
+
+
 def train_sil(ctx: Context, model: Navigator, critic: MatchingCritic, stage: str, split: str) -> tuple[FitResult, dict]:
     cfg = ctx.cfg.sil
     episodes = ctx.dataset.splits[split]
     if cfg.explore_limit and len(episodes) > cfg.explore_limit:
         pick = ctx.rng(stage).choice(len(episodes), cfg.explore_limit, replace=False)
         episodes = [episodes[int(i)] for i in sorted(pick)]
-    buffer = explore(ctx, model, critic, episodes, cfg.samples, ctx.cfg.common.seed, cfg.speaker_weight,
-                     cfg.temperature)
-    entries = list(buffer.values())
-    scores = np.array([b.score for b in entries])
-    info = {"explored": len(entries), "mean_best_r_intr": float(scores.mean()) if len(scores) else 0.0}
-    ctx.log(stage, {"stage": stage, **info})
-    agent = ctx.agent(model)
-    it = batches(entries, min(ctx.cfg.common.batch_size, len(entries)), ctx.rng(stage + "/batches"))
     unseen = split != "train"
-    result = fit(ctx, stage, model, cfg.lr, cfg.iterations, cfg.patience,
-                 lambda _: (sil_loss(agent, ctx, next(it)), {}),
-                 None if unseen else (lambda: selection_score(ctx, model)), "spl", weight_decay=cfg.weight_decay)
-    return result, info
+    buffer: dict[str, BufferEntry] = {}
+    results: list[FitResult] = []
+    info: dict = {}
+    for k in range(cfg.rounds):
+        name = stage if k == 0 else f"{stage}_round{k + 1}"  # one fit state file per round
+        found = explore(ctx, model, critic, episodes, cfg.samples, ctx.cfg.common.seed + ROUND_SEED_STEP * k,
+                        cfg.speaker_weight, cfg.temperature)
+        replaced = sum(1 for key, e in found.items() if key in buffer and e.score > buffer[key].score)
+        buffer = merge(buffer, found)
+        entries = list(buffer.values())
+        scores = np.array([b.score for b in entries])
+        info = {"explored": len(entries), "mean_best_r_intr": float(scores.mean()) if len(scores) else 0.0,
+                "rounds": cfg.rounds, "round": k + 1, "replaced": replaced}
+        ctx.log(stage, {"stage": stage, **info})
+        agent = ctx.agent(model)
+        it = batches(entries, min(ctx.cfg.common.batch_size, len(entries)), ctx.rng(name + "/batches"))
+        results.append(fit(ctx, name, model, cfg.lr, cfg.iterations, cfg.patience,
+                           lambda _, agent=agent, it=it: (sil_loss(agent, ctx, next(it)), {}),
+                           None if unseen else (lambda: selection_score(ctx, model)), "spl",
+                           weight_decay=cfg.weight_decay))
+    last = results[-1]
+    if len(results) == 1:
+        return last, info
+    return FitResult(last.best_score, last.best_iteration, sum(r.iterations for r in results),
+                     sum(r.seconds for r in results), [h for r in results for h in r.history],
+                     sum(r.resumed_seconds for r in results)), info
