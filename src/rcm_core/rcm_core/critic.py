@@ -5,15 +5,15 @@ LSTM on [v_t, a_t]) gives {h_t}. Language decoder: its own 300-d embedding, LSTM
 (dim 512) over {h_t}, then Linear -> Tanh -> Linear -> softmax over the vocabulary.
 R_intr = p_beta(X | tau) ** (1 / |X|): the geometric mean of the per-word probabilities, in [0, 1].
 
-`view_context` (a deviation, off by default): the decoder also attends over every view of every
+`view_context` (a deviation, on by default): the decoder also attends over every view of every
 visited panorama and reads the attended view with the word. Through {h_t} alone the speaker hardly
 learns room and object names (they are hardly more likely under the instruction's own path than
-under a path of another house); README, "What the matching critic reads", has the measurement.
+under a path of another house); docs/experiments.md, "What the matching critic reads", has the measurement.
 
 `blind` makes the same model the instruction prior p(X): it reads one zero step whatever the path,
 so it learns only which instructions are likely. It is not R_intr: `critic_check` subtracts its
 per-word log-likelihood from the critic's, which removes how predictable an instruction is from the
-score (a diagnostic; README, "The instruction prior, and the speaker of pipeline v11").
+score (a diagnostic; docs/experiments.md, "The instruction prior, and the speaker of pipeline v11").
 """
 
 from __future__ import annotations

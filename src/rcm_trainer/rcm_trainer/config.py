@@ -39,7 +39,7 @@ class CommonConfig:
     select_split: str = "val_unseen"  # early stopping / model selection split
     curve_splits: str = "val_seen"  # also evaluated at each evaluation, for the learning curves only (comma list)
     # > 0: evaluate, select and return the running average of the weights (context.WeightAverage);
-    # 0.995 measured against the trained weights in the README ("Weight averaging"); 0 = off
+    # 0.995 measured against the trained weights in docs/experiments.md ("Weight averaging"); 0 = off
     ema_decay: float = 0.995
     progress: bool = True
 
@@ -56,7 +56,7 @@ class ModelConfig:
     action_dim: int = K.ACTION_DIM
     # the navigator's (the speaker's is critic.dropout): 0.2, not the paper's 0.5, which kept it from
     # fitting the seen houses; pipeline v7 against v6 over 3 seeds raised val_seen SR 5-12 points and
-    # val_unseen SR in every row but pure SL's, by less in a fourth draw (README, measured)
+    # val_unseen SR in every row but pure SL's, by less in a fourth draw (README, pipeline v7)
     dropout: float = 0.2
     # the trajectory LSTM also reads the previous textual context (a deviation; rcm_core.model)
     text_feedback: bool = False
@@ -67,7 +67,7 @@ class ModelConfig:
 @dataclass
 class CriticStageConfig:
     # world v4: lr 1e-4 (the paper's) reached val_seen perplexity 5.35 at 2000 iterations, still
-    # falling; lr 5e-4 with view_context 4.51 at 1000 and 4.32 at 2000, flat (README, measured)
+    # falling; lr 5e-4 with view_context 4.51 at 1000 and 4.32 at 2000, flat (docs/experiments.md, pipeline v5)
     iterations: int = 2000
     lr: float = 5e-4
     patience: int = 4  # evaluations without a better validation perplexity before stopping

@@ -2,7 +2,7 @@
 teacher forcing; early stopping on validation perplexity; the result is frozen for the later stages.
 Also owns the ground-truth trajectory features the critic reads and the critic's batched scoring.
 
-`critic.contrast_weight` > 0 adds a measured deviation (README, "The matching critic"): besides the
+`critic.contrast_weight` > 0 adds a measured deviation (docs/experiments.md, "World v3, seeds 0 and 1"): besides the
 speaker's likelihood, each instruction's reference path must out-score `critic.negatives` near-miss
 paths from the same start (ending more than the success radius from the goal, near the path: where a
 navigator's failures end) under -log softmax over the paths' log p(X | tau). R_intr stays the paper's

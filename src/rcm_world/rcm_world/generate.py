@@ -72,7 +72,8 @@ MAX_EXTRA_TRAIN_HOUSES = 1000  # bounds the CLI override (each house takes about
 MAX_TRAIN_PATHS_PER_HOUSE = 4096  # bounds the CLI override (432 per house writes 31104 instructions in 47 s)
 PRESETS = {
     # world v4: 216 training paths per house, 15552 instructions, R2R's training-set size (14025); v3
-    # had 72, v2 24. The houses, features and unseen splits are v2's (README, "The procedural world")
+    # had 72, v2 24. The houses, features and unseen splits are v2's; what each version changed is
+    # measured in docs/experiments.md
     "default": WorldPreset("default", train_houses=24, unseen_houses=6, train_paths_per_house=216,
                            val_seen_paths_per_house=4, unseen_paths_per_house=18),
     "tiny": WorldPreset("tiny", train_houses=3, unseen_houses=1, train_paths_per_house=6,
