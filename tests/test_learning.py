@@ -572,6 +572,7 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
         for summary in tables["per_seed"]:
             figures = summary["language"][row]["val_unseen"]
             assert all(0.0 <= figures[k] <= 1.0 for k in ("sr_own", "sr_other_path", "sr_no_vision",
+                                                           "sr_names_swapped", "sr_turns_mirrored",
                                                            "paths_one_trajectory")), (row, figures)
     main(argv)  # resumes: every seed from its summary.json
     assert (tmp_path / "results" / "tables.md").read_text() == first
@@ -926,6 +927,45 @@ def test_sil_keeps_the_trajectory_the_reranking_puts_first() -> None:
     assert picks(words, ro, r_intr, 3, 0.9).tolist() == [0, 2]
     r_close = np.array([0.5, 0.52, 0.1, 0.3, 0.3, 0.3])  # the policy decides when the critic hardly does
     assert picks(words, ro, r_close, 3, 1.0).tolist() == [1, 0] and picks(words, ro, r_close, 3, 0.5).tolist() == [0, 0]
+
+
+def test_the_language_table_marks_figures_that_older_summaries_lack() -> None:
+    from rcm_trainer.report import language_table
+
+    old = {"sr_own": 0.5, "sr_other_path": 0.2, "sr_no_vision": 0.3, "paths_one_trajectory": 0.4}
+    new = {**old, "sr_own": 0.7, "sr_names_swapped": 0.6, "sr_turns_mirrored": 0.1}
+    seeds = [{"language": {"RCM": {"val_seen": old, "val_unseen": old}}},
+             {"language": {"RCM": {"val_seen": new, "val_unseen": new}}}]
+    head, _, row = language_table(seeds).splitlines()
+    cells = dict(zip([c.strip() for c in head.split("|")[1:-1]], [c.strip() for c in row.split("|")[1:-1]]))
+    assert cells["val_seen SR own"].startswith("60.0") and cells["val_unseen SR names swapped"].startswith("60.0")
+    assert cells["val_unseen SR turns mirrored"].startswith("10.0")
+    only_old = language_table(seeds[:1]).splitlines()[2]
+    assert only_old.count("| - ") == 4  # names swapped, turns mirrored, on both splits
+
+
+def test_turn_dropout_removes_the_turn_words_of_a_share_of_the_episodes(tiny_world: Path, tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.supervised import drop_turns, train_supervised
+    from rcm_trainer.word_classes import TURN
+
+    from rcm_trainer.config import load_config
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "supervised.iterations=2", "supervised.turn_dropout=0.5"))
+    eps = ctx.dataset.splits["train"]
+    assert sum(bool(TURN.search(e.instruction)) for e in eps) > 0.8 * len(eps)
+    batches_in = [eps[i:i + 8] for i in range(0, len(eps), 8)]
+    none = list(drop_turns(iter(batches_in), 0.0, np.random.default_rng(0)))
+    every = list(drop_turns(iter(batches_in), 1.0, np.random.default_rng(0)))
+    half = [e for b in drop_turns(iter(batches_in), 0.5, np.random.default_rng(0)) for e in b]
+    assert none == batches_in
+    assert not any(TURN.search(e.instruction) for b in every for e in b)
+    assert [e.instr_id for b in every for e in b] == [e.instr_id for e in eps]  # same episodes, same order
+    dropped = sum(a.instruction != e.instruction for a, e in zip(half, eps))
+    assert 0.25 * len(eps) < dropped < 0.75 * len(eps)
+    train_supervised(ctx, ctx.new_navigator(), "sl")  # the stage runs with it
+    with pytest.raises(ValueError, match="supervised.turn_dropout"):
+        load_config(sets=["supervised.turn_dropout=1.5"])
 
 
 def test_sil_rounds_keep_each_instructions_best_trajectory_of_any_round(tiny_world: Path, tiny_models: dict,

@@ -52,6 +52,7 @@ supervised:
   anneal_factor: 0.1
   anneal_on_original: false
   env_dropout: 0.0
+  turn_dropout: 0.0
 rl:
   iterations: 200
   lr: 0.0001

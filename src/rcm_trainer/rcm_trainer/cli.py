@@ -174,8 +174,9 @@ def _run(args: argparse.Namespace, cfg) -> int:
         figures = {s: language_use(walker, ctx.dataset, s, ctx.cfg.common.seed) for s in args.splits}
         for s, f in figures.items():
             print(f"{s}: SR own {100 * f['sr_own']:.1f} %, another path's instruction "
-                  f"{100 * f['sr_other_path']:.1f} %, no vision {100 * f['sr_no_vision']:.1f} %; "
-                  "paths with one trajectory "
+                  f"{100 * f['sr_other_path']:.1f} %, no vision {100 * f['sr_no_vision']:.1f} %, names "
+                  f"swapped {100 * f['sr_names_swapped']:.1f} %, left/right mirrored "
+                  f"{100 * f['sr_turns_mirrored']:.1f} %; paths with one trajectory "
                   f"{100 * f['paths_one_trajectory']:.0f} %")
         print(json.dumps(figures))
     elif args.command == "reading":

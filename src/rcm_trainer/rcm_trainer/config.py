@@ -116,6 +116,9 @@ class SupervisedConfig:
     # > 0: each episode's views and candidates lose one set of image channels along its whole path
     # (R2R-EnvDrop's environmental dropout; rcm_core.env_dropout; a deviation)
     env_dropout: float = 0.0
+    # > 0: each training episode loses its turn words with this probability, so that the names of rooms
+    # and objects must carry it (supervised.py; a deviation)
+    turn_dropout: float = 0.0
 
 
 @dataclass
@@ -247,6 +250,8 @@ def check_ranges(cfg: TrainConfig) -> TrainConfig:
     """Values that would fail only deep inside a stage fail here, naming the key."""
     if not cfg.sil.temperature > 0:
         raise ValueError(f"sil.temperature must be > 0, got {cfg.sil.temperature}")
+    if not 0.0 <= cfg.supervised.turn_dropout <= 1.0:
+        raise ValueError(f"supervised.turn_dropout must be in [0, 1], got {cfg.supervised.turn_dropout}")
     for key in ("critic", "supervised"):
         p = getattr(cfg, key).env_dropout
         if not 0.0 <= p < 1.0:

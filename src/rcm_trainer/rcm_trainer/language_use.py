@@ -7,6 +7,12 @@ results):
   heading, scored against its own goal): a walker that ignores the words scores the same;
 - SR with the visual features zeroed (panoramas and candidates keep only their orientation), the
   unimodal "no vision" baseline of Thomason et al. (NAACL 2019, "Shifting the Baseline");
+- which words it reads: SR when every name of a room or an object (the world's lexicon, e.g. "master
+  bedroom", "bedside table") is replaced by a name of another room type or object category, the rest
+  of the sentence kept (`swapped_names`), and SR with "left" and "right" exchanged (`mirrored_turns`).
+  A walker that follows only the turns loses nothing to the first; one that follows only the names
+  loses nothing to the second. On real R2R the lexicon's names that occur (kitchen, bedroom, stairs,
+  ...) are swapped;
 - the share of paths whose instructions all give one trajectory.
 A navigator whose own-instruction SR is not clearly above its other-path SR is not using the language.
 """
@@ -14,6 +20,8 @@ A navigator whose own-instruction SR is not clearly above its other-path SR is n
 from __future__ import annotations
 
 import copy
+import functools
+import re
 from collections import defaultdict
 from collections.abc import Callable
 
@@ -24,6 +32,7 @@ from rcm_core.metrics import evaluate, parse_results
 from rcm_core.model import Navigator
 
 from .context import Context
+from .word_classes import LEFT_RIGHT, NAME, NAME_KINDS
 
 Walker = Callable[[PanoramicEnv, list[Episode]], list[dict]]
 
@@ -42,6 +51,41 @@ def other_path_instructions(episodes: list[Episode], rng: np.random.Generator) -
     return out
 
 
+MIRROR = {"left": "right", "right": "left"}
+
+
+def _with_text(e: Episode, text: str) -> Episode:
+    return Episode(e.instr_id, e.path_id, e.scan, e.path, e.heading, text)
+
+
+@functools.cache
+def _replacements(meant: frozenset[tuple[str, str]]) -> tuple[str, ...]:
+    """Names of the kind `meant` names (a room where it names a room) that name none of `meant`."""
+    kind = sorted(meant)[-1][0]  # "room" sorts after "object": a name that is both is swapped as a room
+    return tuple(sorted(n for n, k in NAME_KINDS.items() if not k & meant and any(x[0] == kind for x in k)))
+
+
+def swap_names(text: str, rng: np.random.Generator) -> str:
+    """`text` with each room or object name replaced by a random name of the same kind (room / object)
+    that names none of the things the original names."""
+    def other(m: re.Match) -> str:
+        pool = _replacements(NAME_KINDS[m.group(0).lower()])
+        return pool[int(rng.integers(len(pool)))]
+    return NAME.sub(other, text)
+
+
+def swapped_names(episodes: list[Episode], rng: np.random.Generator) -> list[Episode]:
+    return [_with_text(e, swap_names(e.instruction, rng)) for e in episodes]
+
+
+def mirrored_turns(episodes: list[Episode]) -> list[Episode]:
+    """Each instruction with "left" and "right" exchanged (the case of the first letter kept)."""
+    def flip(m: re.Match) -> str:
+        word = MIRROR[m.group(0).lower()]
+        return word.capitalize() if m.group(0)[0].isupper() else word
+    return [_with_text(e, LEFT_RIGHT.sub(flip, e.instruction)) for e in episodes]
+
+
 def without_vision(dataset: R2RDataset) -> R2RDataset:
     """The same dataset (graphs, episodes) with every image feature zeroed."""
     blind = copy.copy(dataset)
@@ -58,7 +102,7 @@ def one_trajectory_share(results: list[dict]) -> float:
 
 
 def language_use(walk: Walker, dataset: R2RDataset, split: str, seed: int = 0) -> dict[str, float]:
-    """The four figures of the module docstring for `walk` on `split` (SR as fractions)."""
+    """The figures of the module docstring for `walk` on `split` (SR as fractions)."""
     episodes = dataset.splits[split]
 
     def success(results: list[dict]) -> float:
@@ -67,7 +111,10 @@ def language_use(walk: Walker, dataset: R2RDataset, split: str, seed: int = 0) -
     own = walk(PanoramicEnv(dataset), episodes)
     other = walk(PanoramicEnv(dataset), other_path_instructions(episodes, np.random.default_rng(seed)))
     blind = walk(PanoramicEnv(without_vision(dataset)), episodes)
+    names = walk(PanoramicEnv(dataset), swapped_names(episodes, np.random.default_rng(seed)))
+    turns = walk(PanoramicEnv(dataset), mirrored_turns(episodes))
     return {"sr_own": success(own), "sr_other_path": success(other), "sr_no_vision": success(blind),
+            "sr_names_swapped": success(names), "sr_turns_mirrored": success(turns),
             "paths_one_trajectory": one_trajectory_share(own), "episodes": len(episodes)}
 
 

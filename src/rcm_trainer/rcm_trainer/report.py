@@ -43,13 +43,15 @@ def table(agg: dict, rows: tuple[str, ...], splits: tuple[str, ...]) -> str:
 
 
 def language_table(seeds: list[dict]) -> str:
-    """Own-instruction SR next to another path's instruction and no vision, and the share of paths whose
-    instructions give one trajectory (%), mean ± std over the seeds that have the check."""
+    """Own-instruction SR next to another path's instruction, no vision, the names swapped and the
+    turns mirrored, and the share of paths whose instructions give one trajectory (%), mean ± std over
+    the seeds that have each figure ('-' where none has: summaries written before it existed)."""
     have = [s for s in seeds if "language" in s]
     if not have:
         return ""
     splits = ("val_seen", "val_unseen")
     names = (("sr_own", "SR own"), ("sr_other_path", "SR other path's instr."), ("sr_no_vision", "SR no vision"),
+             ("sr_names_swapped", "SR names swapped"), ("sr_turns_mirrored", "SR turns mirrored"),
              ("paths_one_trajectory", "paths: 1 trajectory"))
     head = ["model"] + [f"{s} {name}" for s in splits for _, name in names]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -57,7 +59,8 @@ def language_table(seeds: list[dict]) -> str:
         cells = [row]
         for s in splits:
             for key, _ in names:
-                vals = [x["language"][row][s][key] for x in have if s in x["language"].get(row, {})]
+                vals = [x["language"][row][s][key] for x in have
+                        if key in x["language"].get(row, {}).get(s, {})]
                 cells.append(_cell([float(np.mean(vals)), float(np.std(vals)), len(vals)], 100) if vals else "-")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -15,9 +15,16 @@ fine-tune on the original; with `anneal_factor` 1 at the same lr).
 
 `env_dropout` > 0 (a measured deviation, R2R-EnvDrop's environmental dropout): each training episode
 sees its views and candidates with one set of image channels dropped along its whole path.
+
+`turn_dropout` p > 0 (a deviation, off by default): each training episode, with probability p, comes
+without its turn words ("left", "right", "straight", "around"; `word_classes.without_turns`), so that
+only the names of rooms and objects tell those episodes' decisions apart. The language-use check shows
+that the navigators follow the turns and not the names (swapping every name costs them 0-2 points).
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterator
 
 import numpy as np
 import torch
@@ -27,6 +34,7 @@ from rcm_core.model import Navigator
 from rcm_core.rollout import NavigatorAgent
 
 from .context import Context, FitResult, batches, fit
+from .word_classes import without_turns
 
 FEEDBACK = ("teacher", "sample", "mixed")
 
@@ -49,6 +57,13 @@ def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback:
     return (torch.stack(ro.target_nll) * mask).sum() / mask.sum()
 
 
+def drop_turns(batches_of: Iterator[list[Episode]], p: float, rng: np.random.Generator) -> Iterator[list[Episode]]:
+    """Each batch with each episode's turn words removed with probability `p` (the batch order kept)."""
+    for batch in batches_of:
+        yield [Episode(e.instr_id, e.path_id, e.scan, e.path, e.heading, without_turns(e.instruction))
+               if rng.random() < p else e for e in batch]
+
+
 def selection_score(ctx: Context, model: Navigator) -> dict:
     """SPL and SR on the selection split (`spl` decides), and on each curve split as `<split>_spl`,
     `<split>_success` (logged for the learning curves, never used to select)."""
@@ -66,6 +81,8 @@ def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Epi
     agent = ctx.agent(model)
     data = ctx.dataset.splits["train"] + list(extra or [])
     it = batches(data, ctx.cfg.common.batch_size, ctx.rng(stage))
+    if cfg.turn_dropout > 0:  # a stream of its own, so that the switch off leaves the batches as they were
+        it = drop_turns(it, cfg.turn_dropout, ctx.rng(stage + "/turn_dropout"))
     gen = torch.Generator().manual_seed(ctx.cfg.common.seed)
     mask_rng = ctx.rng(stage + "/env_dropout")
 

@@ -218,6 +218,19 @@ def categories_for(region: str) -> list[Category]:
     return specific + INDOOR_ANY
 
 
+def name_kinds() -> dict[str, frozenset[tuple[str, str]]]:
+    """Every name an instruction may use for a room or an object -> what it names: ("room", region
+    type) and / or ("object", category); a few names are both ("bath": a bathroom and a bathtub)."""
+    kinds: dict[str, set[tuple[str, str]]] = {}
+    for region, names in REGIONS.items():
+        for n in names:
+            kinds.setdefault(n, set()).add(("room", region))
+    for c in CATEGORIES:
+        for n in c.synonyms:
+            kinds.setdefault(n, set()).add(("object", c.name))
+    return {n: frozenset(k) for n, k in kinds.items()}
+
+
 # ----------------------------------------------------------------- instruction words
 WALK = ("walk", "go", "head", "move", "proceed", "continue", "make your way", "travel", "step")
 ENTER = ("enter", "go into", "walk into", "step into", "head into", "come into", "move into")
