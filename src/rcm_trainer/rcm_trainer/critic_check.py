@@ -47,11 +47,12 @@ from rcm_core.model import Navigator
 from .context import Context
 from .critic_stage import teacher_trajectories, token_batch
 from .sil import instruction_lengths, picks, sampled_and_scored
+from .word_classes import TURN_WORDS
 
 ALTERNATIVES = 4  # other trajectories of the same house each instruction is also scored under
 MIN_WORD_COUNT = 20  # tokens a word needs in the split before grounding_gain ranks it
 SPEAKER_WEIGHTS = (1.0, 0.95, 0.9, 0.75, 0.5, 0.0)  # the lambdas sil_selection compares
-DIRECTIONS = frozenset({"left", "right", "straight", "around"})
+DIRECTIONS = frozenset(TURN_WORDS)
 GENERIC = frozenset({"room", "area"})  # last words of room names that name no particular room
 
 
