@@ -929,6 +929,31 @@ def test_sil_keeps_the_trajectory_the_reranking_puts_first() -> None:
     assert picks(words, ro, r_close, 3, 1.0).tolist() == [1, 0] and picks(words, ro, r_close, 3, 0.5).tolist() == [0, 0]
 
 
+def test_candidate_words_score_each_candidate_against_every_word_wherever_it_stands(tiny_world: Path,
+                                                                                    tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.supervised import train_supervised
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "model.candidate_words=true", "supervised.iterations=3"))
+    nav = ctx.new_navigator().eval()
+    assert nav.cfg.candidate_words
+    torch.manual_seed(0)
+    cands = torch.randn(2, 3, 4, nav.cfg.input_dim)
+    cands[:, :, 0] = 0  # STOP
+    words = torch.randn(2, 7, nav.cfg.language_hidden)
+    mask = torch.tensor([[True] * 7, [True] * 5 + [False] * 2])
+    match = nav.candidate_word_match(cands, words, mask)
+    assert match.shape == (2, 3, 4) and torch.all(match[:, :, 0] == 0)  # STOP matches nothing
+    order = torch.tensor([4, 2, 0, 3, 1, 5, 6])  # shuffle the real words of both rows
+    assert torch.allclose(nav.candidate_word_match(cands, words[:, order], mask), match, atol=1e-5)
+    padded = words.clone()
+    padded[1, 5:] = 100.0  # what stands past the end of a row is never read
+    assert torch.allclose(nav.candidate_word_match(cands, padded, mask), match)
+    train_supervised(ctx, nav.train(), "sl")
+    ctx.save(tmp_path / "nav.pt", "navigator", nav)
+    assert ctx.load_navigator(tmp_path / "nav.pt").cfg.candidate_words  # the switch travels in the checkpoint
+
+
 def test_the_language_table_marks_figures_that_older_summaries_lack() -> None:
     from rcm_trainer.report import language_table
 

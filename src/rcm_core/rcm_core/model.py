@@ -24,6 +24,7 @@ previous actions' LSTM input projection are computed for all T steps at once. `s
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -58,6 +59,9 @@ class NavigatorConfig:
     # False: dropout reaches only the image features of views and candidates, not their orientation
     # (R2R-EnvDrop keeps the angle features whole); True = as before, the whole D + 128 is dropped
     drop_orientation: bool = True
+    # True: each candidate also scores how well it matches the instruction's words, logsumexp_i of
+    # (u_k W_g)(w_i W_h)^T minus log |X|, added to its logit (a deviation; docs/models.md)
+    candidate_words: bool = False
 
     @property
     def input_dim(self) -> int:
@@ -364,6 +368,9 @@ class Navigator(nn.Module):
         self.w_m = nn.Linear(contexts, cfg.action_hidden) if cfg.action_hidden else None
         self.w_c = nn.Linear(cfg.action_hidden or contexts, cfg.action_dim, bias=False)
         self.w_u = nn.Linear(d, cfg.action_dim, bias=False)
+        if cfg.candidate_words:
+            self.w_g = nn.Linear(d, cfg.action_dim, bias=False)
+            self.w_h = nn.Linear(cfg.language_hidden, cfg.action_dim, bias=False)
         self.drop = Dropout(cfg.dropout)
 
     def drop_views(self, x: torch.Tensor) -> torch.Tensor:
@@ -426,6 +433,21 @@ class Navigator(nn.Module):
         if self.w_m is not None:
             contexts = torch.tanh(self.w_m(self.drop(contexts)))
         query = self.w_c(self.drop(contexts))  # [B, T, A]
-        keys = self.w_u(self.drop_views(candidates.to(dtype)))  # [B, T, K, A]
+        cands = self.drop_views(candidates.to(dtype))
+        keys = self.w_u(cands)  # [B, T, K, A]
         logits = torch.matmul(keys, query.unsqueeze(3).to(keys.dtype)).squeeze(3).float()
+        if self.cfg.candidate_words:
+            logits = logits + self.candidate_word_match(cands, words, word_mask)
         return logits.masked_fill(~cand_mask, float("-inf")), state
+
+    def candidate_word_match(self, cands: torch.Tensor, words: torch.Tensor, word_mask: torch.Tensor) -> torch.Tensor:
+        """[B, T, K] fp32: how well each candidate matches any word, logsumexp_i s_ki - log |X| with
+        s_ki = (u_k W_g)(w_i W_h)^T / sqrt(A): a candidate whose view shows something the instruction
+        names scores higher, wherever in the instruction the name is."""
+        b, t, k, _ = cands.shape
+        g = self.w_g(cands).reshape(b, t * k, -1)  # [B, T*K, A]
+        h = self.w_h(self.drop(words.to(g.dtype)))  # [B, L, A]
+        s = torch.bmm(g, h.transpose(1, 2)).float() / math.sqrt(g.shape[-1])  # [B, T*K, L]
+        s = s.masked_fill(~word_mask[:, None, :], float("-inf"))
+        n = word_mask.sum(1).clamp(min=1).float()[:, None]
+        return (torch.logsumexp(s, 2) - torch.log(n)).view(b, t, k)

@@ -26,6 +26,7 @@ model:
   text_feedback: false
   action_hidden: 0
   drop_orientation: true
+  candidate_words: false
 critic:
   iterations: 2000
   lr: 0.0005

@@ -62,6 +62,7 @@ class ModelConfig:
     text_feedback: bool = False
     action_hidden: int = 0  # > 0: a tanh layer before W_c (a deviation; rcm_core.model)
     drop_orientation: bool = True  # False: dropout spares the views' orientation features (rcm_core.model)
+    candidate_words: bool = False  # True: each candidate's logit adds its match with the words (rcm_core.model)
 
 
 @dataclass
