@@ -5,6 +5,8 @@ pairs to the supervised training data. Switch: `augment.enabled`.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import torch
 from rcm_core.conventions import EVAL_CHUNK
 from rcm_core.critic import MatchingCritic
@@ -45,7 +47,7 @@ def augmented_episodes(ctx: Context, critic: MatchingCritic, stage: str = "augme
         for e, row in zip(chunk, ids.tolist()):
             text = ctx.vocab.decode(row)
             if text:
-                out.append(Episode(e.instr_id, e.path_id, e.scan, e.path, e.heading, text))
+                out.append(replace(e, instruction=text))
     critic.train(was)
     ctx.log(stage, {"stage": stage, "paths": len(episodes), "instructions": len(out),
                     "examples": [e.instruction for e in out[:3]]})

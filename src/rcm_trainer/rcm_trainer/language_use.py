@@ -24,6 +24,7 @@ import functools
 import re
 from collections import defaultdict
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 from rcm_core.dataset import Episode, R2RDataset
@@ -47,15 +48,11 @@ def other_path_instructions(episodes: list[Episode], rng: np.random.Generator) -
     for e in episodes:
         others = [o for o in by_scan[e.scan] if o.path_id != e.path_id]
         text = others[int(rng.integers(len(others)))].instruction if others else e.instruction
-        out.append(Episode(e.instr_id, e.path_id, e.scan, e.path, e.heading, text))
+        out.append(replace(e, instruction=text))
     return out
 
 
 MIRROR = {"left": "right", "right": "left"}
-
-
-def _with_text(e: Episode, text: str) -> Episode:
-    return Episode(e.instr_id, e.path_id, e.scan, e.path, e.heading, text)
 
 
 @functools.cache
@@ -75,7 +72,7 @@ def swap_names(text: str, rng: np.random.Generator) -> str:
 
 
 def swapped_names(episodes: list[Episode], rng: np.random.Generator) -> list[Episode]:
-    return [_with_text(e, swap_names(e.instruction, rng)) for e in episodes]
+    return [replace(e, instruction=swap_names(e.instruction, rng)) for e in episodes]
 
 
 def mirrored_turns(episodes: list[Episode]) -> list[Episode]:
@@ -83,7 +80,7 @@ def mirrored_turns(episodes: list[Episode]) -> list[Episode]:
     def flip(m: re.Match) -> str:
         word = MIRROR[m.group(0).lower()]
         return word.capitalize() if m.group(0)[0].isupper() else word
-    return [_with_text(e, LEFT_RIGHT.sub(flip, e.instruction)) for e in episodes]
+    return [replace(e, instruction=LEFT_RIGHT.sub(flip, e.instruction)) for e in episodes]
 
 
 def without_vision(dataset: R2RDataset) -> R2RDataset:

@@ -22,7 +22,7 @@ explored split would read its goals.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -47,7 +47,7 @@ class BufferEntry:
 
 
 def goal_free(e: Episode) -> Episode:
-    return Episode(e.instr_id, e.path_id, e.scan, (e.start,), e.heading, e.instruction)
+    return replace(e, path=(e.start,))
 
 
 def sampled_and_scored(ctx: Context, agent: NavigatorAgent, critic: MatchingCritic, episodes: list[Episode],

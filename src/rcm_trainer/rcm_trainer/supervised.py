@@ -19,12 +19,14 @@ sees its views and candidates with one set of image channels dropped along its w
 `turn_dropout` p > 0 (a deviation, off by default): each training episode, with probability p, comes
 without its turn words ("left", "right", "straight", "around"; `word_classes.without_turns`), so that
 only the names of rooms and objects tell those episodes' decisions apart. The language-use check shows
-that the navigators follow the turns and not the names (swapping every name costs them 0-2 points).
+that the navigators follow the turns and not the names (swapping every name costs them at most 2.5
+points on val_unseen).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -60,8 +62,7 @@ def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback:
 def drop_turns(batches_of: Iterator[list[Episode]], p: float, rng: np.random.Generator) -> Iterator[list[Episode]]:
     """Each batch with each episode's turn words removed with probability `p` (the batch order kept)."""
     for batch in batches_of:
-        yield [Episode(e.instr_id, e.path_id, e.scan, e.path, e.heading, without_turns(e.instruction))
-               if rng.random() < p else e for e in batch]
+        yield [replace(e, instruction=without_turns(e.instruction)) if rng.random() < p else e for e in batch]
 
 
 def selection_score(ctx: Context, model: Navigator) -> dict:
