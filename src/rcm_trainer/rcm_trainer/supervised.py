@@ -21,6 +21,11 @@ without its turn words ("left", "right", "straight", "around"; `word_classes.wit
 only the names of rooms and objects tell those episodes' decisions apart. The language-use check shows
 that the navigators follow the turns and not the names (swapping every name costs them at most 2.5
 points on val_unseen).
+
+`open_step_weight` w > 0 (a deviation, off by default): under teacher forcing, the decisions that the
+turn words leave open (`turn_choices`: another path of the split's shape from the same start, with the
+same turn words, parts from the reference there) weigh 1 + w in the loss, the others 1, and the loss
+is the weighted mean. Those are the decisions only the names can settle.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from rcm_core.model import Navigator
 from rcm_core.rollout import NavigatorAgent
 
 from .context import Context, FitResult, batches, fit
+from .turn_choices import OpenDecisions
 from .word_classes import without_turns
 
 FEEDBACK = ("teacher", "sample", "mixed")
@@ -43,11 +49,15 @@ FEEDBACK = ("teacher", "sample", "mixed")
 
 def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback: str = "teacher",
             generator: torch.Generator | None = None, student_weight: float = 0.5, env_dropout: float = 0.0,
-            mask_rng: np.random.Generator | None = None) -> torch.Tensor:
+            mask_rng: np.random.Generator | None = None, open_steps: OpenDecisions | None = None,
+            open_step_weight: float = 0.0) -> torch.Tensor:
+    """The stage's loss on one batch. With `open_steps` and `open_step_weight` > 0, the teacher-forced
+    decisions it reports open weigh 1 + open_step_weight (the weighted mean over decisions)."""
     if feedback not in FEEDBACK:
         raise ValueError(f"supervised.feedback {feedback!r} is not one of {FEEDBACK}")
     if feedback == "mixed":
-        return (sl_loss(agent, ctx, batch, "teacher", env_dropout=env_dropout, mask_rng=mask_rng)
+        return (sl_loss(agent, ctx, batch, "teacher", env_dropout=env_dropout, mask_rng=mask_rng,
+                        open_steps=open_steps, open_step_weight=open_step_weight)
                 + student_weight * sl_loss(agent, ctx, batch, "sample", generator, env_dropout=env_dropout,
                                            mask_rng=mask_rng))
     masks = None
@@ -55,7 +65,14 @@ def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback:
         masks = channel_masks(len(batch), ctx.dataset.feature_dim, env_dropout,
                               mask_rng if mask_rng is not None else np.random.default_rng()).to(ctx.device)
     ro = agent.rollout(ctx.env, batch, feedback, generator=generator, feature_masks=masks)
-    mask = ro.active_mask().to(ctx.device)
+    mask = ro.active_mask().to(ctx.device)  # [T, B]
+    if feedback == "teacher" and open_steps is not None and open_step_weight > 0:
+        weight = torch.ones_like(mask)
+        for b, episode in enumerate(batch):
+            for t in open_steps(episode):
+                if t < weight.shape[0]:
+                    weight[t, b] += open_step_weight
+        mask = mask * weight
     return (torch.stack(ro.target_nll) * mask).sum() / mask.sum()
 
 
@@ -86,11 +103,12 @@ def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Epi
         it = drop_turns(it, cfg.turn_dropout, ctx.rng(stage + "/turn_dropout"))
     gen = torch.Generator().manual_seed(ctx.cfg.common.seed)
     mask_rng = ctx.rng(stage + "/env_dropout")
+    open_steps = OpenDecisions(ctx.dataset) if cfg.open_step_weight > 0 else None
 
     def phase(name: str, lr: float, iterations: int, it) -> FitResult:
         return fit(ctx, name, model, lr, iterations, cfg.patience,
                    lambda _: (sl_loss(agent, ctx, next(it), cfg.feedback, gen, cfg.student_weight, cfg.env_dropout,
-                                      mask_rng), {}),
+                                      mask_rng, open_steps, cfg.open_step_weight), {}),
                    lambda: selection_score(ctx, model), "spl", weight_decay=cfg.weight_decay)
 
     if not 0.0 < cfg.anneal_factor <= 1.0:
