@@ -47,6 +47,10 @@ def test_profile_of_a_trained_navigator_is_well_formed(trained) -> None:
     with torch.no_grad():
         ro = NavigatorAgent(model.eval(), ctx.vocab).rollout(ctx.env, ctx.dataset.splits["train"], "teacher")
     assert prof["p_own"][0] == pytest.approx(float(torch.exp(-ro.target_nll[0]).mean()), abs=1e-5)
+    split = prof["open_decisions"]
+    assert sum(f["decisions"] for f in split.values()) == sum(f["decisions"] for f in prof["by_kind"].values())
+    assert split["open"]["decisions"] > 0  # the tiny world's paths leave some decisions to the names
+    assert all(0.0 <= f[k] <= 1.0 for f in split.values() for k in ("p_own", "p_other_path", "p_names_swapped"))
 
 
 def test_attention_without_textual_keys_is_uniform_and_blind_scoring_ignores_the_words(trained) -> None:
@@ -66,6 +70,8 @@ def test_attention_without_textual_keys_is_uniform_and_blind_scoring_ignores_the
     assert prof["p_other_path"] == pytest.approx(prof["p_own"], abs=1e-5)
     for f in prof["by_kind"].values():
         assert f["p_other_path"] == pytest.approx(f["p_own"], abs=1e-5)
+    for f in prof["open_decisions"].values():
+        assert f["p_names_swapped"] == pytest.approx(f["p_own"], abs=1e-5)
 
 
 def test_decision_kinds_cover_every_teacher_decision_once(trained) -> None:
@@ -90,7 +96,7 @@ def test_cli_reading_prints_the_profile_and_rejects_an_unknown_split(tiny_world:
             "--data", str(tiny_world), "--out", str(tmp_path), "--set", "common.progress=false", "--steps", "3"]
     run = subprocess.run(base, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
-    assert "p(a*) another path's" in run.stdout
+    assert "p(a*) another path's" in run.stdout and "turn words leave the way open" in run.stdout
     assert len(json.loads(run.stdout.strip().splitlines()[-1])["p_own"]) == 3
     bad = subprocess.run(base + ["--split", "nope"], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 1 and bad.stderr.strip().count("\n") == 0 and "nope" in bad.stderr

@@ -11,7 +11,11 @@ the reference path of each episode (teacher forcing, no dropout), at decision t:
   uniform one's (log of the words): near the uniform value the attention reads nothing in particular;
 - `text_centre`: where the textual attention's mass lies, as a fraction of the instruction;
 - `by_kind`: `p_own` and `p_other_path` over the decisions of one kind, at the first decision and
-  after it: STOP, a move to the straightest candidate, or a turn (any other move).
+  after it: STOP, a move to the straightest candidate, or a turn (any other move);
+- `open_decisions`: `p_own`, `p_other_path` and `p_names_swapped` (every room and object name swapped,
+  `swapped_names`) over the decisions that the turn words leave open (`turn_choices`: another path of
+  the split's shape from the same start, with the same turn words, parts from the reference there)
+  and over the others (`settled`). Only the names can raise `p_own` above chance at the open ones.
 A navigator that follows its instruction has `p_own` well above `p_other_path` at every step, not
 only the first.
 """
@@ -30,7 +34,8 @@ from rcm_core.model import Navigator
 from rcm_core.rollout import NavigatorAgent
 from rcm_core.vocabulary import Vocabulary
 
-from .language_use import other_path_instructions, without_vision
+from .language_use import other_path_instructions, swapped_names, without_vision
+from .turn_choices import OpenDecisions
 
 
 def _teacher_pass(agent: NavigatorAgent, dataset: R2RDataset, episodes: list[Episode], max_steps: int):
@@ -94,6 +99,8 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
         p_other, active_other, _, _ = _teacher_pass(
             agent, dataset, other_path_instructions(episodes, np.random.default_rng(seed)), max_steps)
         p_blind, _, _, _ = _teacher_pass(agent, without_vision(dataset), episodes, max_steps)
+        p_names, _, _, _ = _teacher_pass(
+            agent, dataset, swapped_names(episodes, np.random.default_rng(seed)), max_steps)
     finally:
         model.train(was_training)
     steps = min(steps, len(active))
@@ -116,6 +123,7 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
     kinds = decision_kinds(dataset, episodes, max_steps)
     moves = [(kinds[t] == STRAIGHT)[kinds[t] >= STRAIGHT] for t in range(min(steps, len(kinds)))]
     out["p_straightest"] = [float(m.mean()) if m.size else float("nan") for m in moves]
+    p_own_all, p_other_all = p_own, p_other
     n = min(len(kinds), len(p_own))
     kinds, p_own, p_other = kinds[:n], p_own[:n], p_other[:n]
     by_kind = {}
@@ -126,6 +134,18 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
                 by_kind[f"{name}_{when}"] = {"decisions": int(sel.sum()), "p_own": float(p_own[rows][sel].mean()),
                                              "p_other_path": float(p_other[rows][sel].mean())}
     out["by_kind"] = by_kind
+    opened = OpenDecisions(dataset)
+    is_open = np.zeros_like(active)
+    for b, e in enumerate(episodes):
+        for t in opened(e):
+            if t < len(is_open):
+                is_open[t, b] = True
+    out["open_decisions"] = {}
+    for name, sel in (("open", active & is_open), ("settled", active & ~is_open)):
+        if sel.any():
+            out["open_decisions"][name] = {"decisions": int(sel.sum()), "p_own": float(p_own_all[sel].mean()),
+                                           "p_other_path": float(p_other_all[sel].mean()),
+                                           "p_names_swapped": float(p_names[sel].mean())}
     return out
 
 
@@ -144,4 +164,10 @@ def format_profile(profile: dict) -> str:
     lines.append("p(a*) by decision kind: own / another path's instruction (decisions)")
     for name, f in profile.get("by_kind", {}).items():
         lines.append(f"  {name:<15} {f['p_own']:.2f} / {f['p_other_path']:.2f}  ({f['decisions']})")
+    if profile.get("open_decisions"):
+        lines.append("p(a*) where the turn words leave the way open, and elsewhere: own / another path's / names "
+                     "swapped (decisions)")
+        for name, f in profile["open_decisions"].items():
+            lines.append(f"  {name:<15} {f['p_own']:.2f} / {f['p_other_path']:.2f} / {f['p_names_swapped']:.2f}"
+                         f"  ({f['decisions']})")
     return "\n".join(lines)
