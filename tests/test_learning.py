@@ -954,6 +954,50 @@ def test_candidate_words_score_each_candidate_against_every_word_wherever_it_sta
     assert ctx.load_navigator(tmp_path / "nav.pt").cfg.candidate_words  # the switch travels in the checkpoint
 
 
+def test_attention_strength_says_how_well_the_best_items_match() -> None:
+    torch.manual_seed(0)
+    att = Attention(4, 6, 5)
+    query, context = torch.randn(2, 4), torch.randn(2, 3, 6)
+    mask = torch.tensor([[True, True, True], [True, True, False]])
+    with torch.no_grad():
+        out, weights, match = att(query, context, mask, strength=True)
+        plain = att(query, context, mask)
+        scores = (att.w_q(query)[:, None] * att.w_x(context)).sum(2)
+    assert torch.equal(out, plain[0]) and torch.equal(weights, plain[1])  # the same attention, one value more
+    assert match[0] == pytest.approx(float(torch.logsumexp(scores[0], 0) - np.log(3)), abs=1e-5)
+    assert match[1] == pytest.approx(float(torch.logsumexp(scores[1, :2], 0) - np.log(2)), abs=1e-5)
+    with torch.no_grad():
+        att.w_x.weight.zero_()  # every item scores the same: nothing stands out
+        assert torch.allclose(att(query, context, mask, strength=True)[2], torch.zeros(2), atol=1e-6)
+
+
+def test_landmark_gate_adds_the_weighed_textual_context_to_the_action_query(tiny_world: Path, tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.supervised import train_supervised
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "model.landmark_gate=true", "supervised.iterations=3"))
+    gated = ctx.new_navigator().eval()
+    assert gated.gated and not ctx.new_navigator(cross_modal=False).gated  # seq2seq has no such attention
+    plain = Navigator(replace(gated.cfg, landmark_gate=False)).eval()
+    state = {k: v for k, v in gated.state_dict().items() if k != "w_c.weight"}
+    width = plain.w_c.weight.shape[1]
+    plain.load_state_dict({**state, "w_c.weight": gated.w_c.weight[:, :width]})
+    torch.manual_seed(0)
+    b, t, k, d = 2, 3, 4, gated.cfg.input_dim
+    tokens, lengths = torch.randint(4, len(ctx.vocab), (b, 6)), torch.tensor([6, 4])
+    args = (torch.randn(b, t, 36, d), torch.randn(b, t, k, d), torch.ones(b, t, k, dtype=torch.bool),
+            torch.randn(b, t, d))
+    with torch.no_grad():
+        gated_logits, _ = gated.decide_sequence(gated.encode(tokens, lengths), *args)
+        plain_logits, _ = plain.decide_sequence(plain.encode(tokens, lengths), *args)
+        assert not torch.allclose(gated_logits, plain_logits, atol=1e-4)
+        gated.w_c.weight[:, width:].zero_()  # without the gated block's weights it is the published query
+        assert torch.allclose(gated.decide_sequence(gated.encode(tokens, lengths), *args)[0], plain_logits, atol=1e-5)
+    train_supervised(ctx, gated.train(), "sl")
+    ctx.save(tmp_path / "nav.pt", "navigator", gated)
+    assert ctx.load_navigator(tmp_path / "nav.pt").cfg.landmark_gate  # the switch travels in the checkpoint
+
+
 def test_the_language_table_marks_figures_that_older_summaries_lack() -> None:
     from rcm_trainer.report import language_table
 

@@ -62,6 +62,11 @@ class NavigatorConfig:
     # True: each candidate also scores how well it matches the instruction's words, logsumexp_i of
     # (u_k W_g)(w_i W_h)^T minus log |X|, added to its logit (a deviation; docs/models.md)
     candidate_words: bool = False
+    # True: the action query also reads tanh(m_t) c_text, with m_t how strongly the panorama holds
+    # what c_text asks the visual attention for (`Attention(strength=True)`), so "turn left at the
+    # sofa" can weigh the turn by whether the sofa is here (a deviation; docs/models.md). The seq2seq
+    # ablation has no text-queried visual attention and ignores it
+    landmark_gate: bool = False
 
     @property
     def input_dim(self) -> int:
@@ -181,10 +186,12 @@ class Attention(nn.Module):
         self.w_x = nn.Linear(context_dim, inner_dim, bias=False)
 
     def forward(self, query: torch.Tensor, context: torch.Tensor, mask: torch.Tensor | None = None,
-                keys: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                keys: torch.Tensor | None = None, strength: bool = False) -> tuple[torch.Tensor, ...]:
         """query [B, Q] or [B, M, Q] (M queries of the same context), context [B, N, C], mask [B, N]
         (True = valid) -> ([B, C] or [B, M, C], weights [B, N] or [B, M, N]). `keys` is `context @ W_x`
-        when the caller has it cached."""
+        when the caller has it cached. With `strength`, a third value [B] or [B, M]: how well the best
+        items match the query, logsumexp_j of the scores minus log N (0 where every item scores the
+        same), which the softmax weights cannot show."""
         keys = self.w_x(context) if keys is None else keys
         single = query.dim() == 2
         q = self.w_q(query)
@@ -196,7 +203,13 @@ class Attention(nn.Module):
             scores = scores.masked_fill(~mask[:, None, :], float("-inf"))
         weights = torch.softmax(scores, dim=2)
         out = torch.bmm(weights.to(context.dtype), context)
-        return (out.squeeze(1), weights.squeeze(1)) if single else (out, weights)
+        result = (out.squeeze(1), weights.squeeze(1)) if single else (out, weights)
+        if not strength:
+            return result
+        n = (mask.sum(1).clamp(min=1).float()[:, None] if mask is not None
+             else torch.full_like(scores[:, :, 0], scores.shape[2]))
+        match = torch.logsumexp(scores, 2) - torch.log(n)  # [B, M]
+        return (*result, match.squeeze(1) if single else match)
 
 
 class EncodedInstruction(NamedTuple):
@@ -364,7 +377,8 @@ class Navigator(nn.Module):
         self.text_attention = Attention(text_query, cfg.language_hidden, cfg.text_attention_dim)
         # cross-modal: c_text queries the panorama; seq2seq: the history context is reused as is
         self.visual_attention = Attention(cfg.language_hidden, d, cfg.visual_attention_dim) if cfg.cross_modal else None
-        contexts = cfg.trajectory_hidden + cfg.language_hidden + d
+        self.gated = cfg.landmark_gate and cfg.cross_modal
+        contexts = cfg.trajectory_hidden + cfg.language_hidden + d + (cfg.language_hidden if self.gated else 0)
         self.w_m = nn.Linear(contexts, cfg.action_hidden) if cfg.action_hidden else None
         self.w_c = nn.Linear(cfg.action_hidden or contexts, cfg.action_dim, bias=False)
         self.w_u = nn.Linear(d, cfg.action_dim, bias=False)
@@ -422,14 +436,17 @@ class Navigator(nn.Module):
         if self.cfg.cross_modal:
             if c_text is None:  # h_t does not depend on c_text: all T steps at once
                 c_text, _ = self.text_attention(self.drop(h_t), words, word_mask, keys=text_keys)  # [B, T, H]
-            c_vis, _ = self.visual_attention(c_text.reshape(b * t, -1), pano.reshape(b * t, views, d))
-            c_vis = c_vis.view(b, t, d)
+            seen = self.visual_attention(c_text.reshape(b * t, -1), pano.reshape(b * t, views, d), strength=self.gated)
+            c_vis = seen[0].view(b, t, d)
         else:  # seq2seq: h_{t-1} queries the words; the history context is the visual context
             if c_text is None:
                 h_prev = torch.cat([h_start[:, None], h_t[:, :-1]], 1)
                 c_text, _ = self.text_attention(self.drop(h_prev), words, word_mask, keys=text_keys)
             c_vis = v_t
-        contexts = torch.cat([h_t.to(dtype), c_text.to(dtype), c_vis.to(dtype)], dim=2)
+        parts = [h_t.to(dtype), c_text.to(dtype), c_vis.to(dtype)]
+        if self.gated:  # the textual context again, weighed by how strongly the panorama holds what it asks for
+            parts.append((torch.tanh(seen[2]).view(b, t, 1) * c_text).to(dtype))
+        contexts = torch.cat(parts, dim=2)
         if self.w_m is not None:
             contexts = torch.tanh(self.w_m(self.drop(contexts)))
         query = self.w_c(self.drop(contexts))  # [B, T, A]

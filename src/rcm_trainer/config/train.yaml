@@ -27,6 +27,7 @@ model:
   action_hidden: 0
   drop_orientation: true
   candidate_words: false
+  landmark_gate: false
 critic:
   iterations: 2000
   lr: 0.0005

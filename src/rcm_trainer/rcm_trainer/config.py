@@ -63,6 +63,7 @@ class ModelConfig:
     action_hidden: int = 0  # > 0: a tanh layer before W_c (a deviation; rcm_core.model)
     drop_orientation: bool = True  # False: dropout spares the views' orientation features (rcm_core.model)
     candidate_words: bool = False  # True: each candidate's logit adds its match with the words (rcm_core.model)
+    landmark_gate: bool = False  # True: the action query also reads c_text weighed by its match in the panorama
 
 
 @dataclass

@@ -100,7 +100,7 @@ class Context:
                               m.history_attention_dim, m.text_attention_dim, m.visual_attention_dim, m.action_dim,
                               m.dropout, cross_modal=cross_modal, text_feedback=m.text_feedback,
                               action_hidden=m.action_hidden, drop_orientation=m.drop_orientation,
-                              candidate_words=m.candidate_words)
+                              candidate_words=m.candidate_words, landmark_gate=m.landmark_gate)
         model = Navigator(cfg)
         if self.cfg.common.glove:
             table = load_glove(Path(self.cfg.common.glove), self.vocab, cfg.embedding_dim)
