@@ -5,10 +5,11 @@ the start heading to the first move, then "left" or "right" wherever the heading
 degrees (`rcm_world.instructions.turn_word`), and "up" or "down" where it first climbs or drops a
 floor. Another path of the split's shape (a shortest path of 4-7 edges and 5-20 m, `PathLimits`) from
 the same start with the same words is a path the turns cannot tell from the reference; the decision
-where it parts from the reference is *open*. On world v4 about a third of the decisions are open,
-and there the shipped navigator gives the teacher action 0.51-0.54 of its probability whether the
-names are its own or swapped (docs/experiments.md). `supervised.open_step_weight` weights those
-decisions' loss. Nothing here reads the world's generator, so it works on real R2R graphs too.
+where it parts from the reference is *open*. On world v4 about a quarter of the decisions are open,
+and at val_unseen's the shipped navigator gives the teacher action 0.49 of its probability with its
+own instruction and 0.49 with every name swapped (`rcm_train reading`; docs/experiments.md).
+`supervised.open_step_weight` weighs those decisions' loss. Nothing here reads the world's
+generator, so it works on real R2R graphs too.
 """
 
 from __future__ import annotations
