@@ -15,7 +15,8 @@ the reference path of each episode (teacher forcing, no dropout), at decision t:
 - `open_decisions`: `p_own`, `p_other_path` and `p_names_swapped` (every room and object name swapped,
   `swapped_names`) over the decisions that the turn words leave open (`turn_choices`: another path of
   the split's shape from the same start, with the same turn words, parts from the reference there)
-  and over the others (`settled`). Only the names can raise `p_own` above chance at the open ones.
+  and over the others (`settled`). A navigator that reads the names has `p_own` above
+  `p_names_swapped` at the open ones.
 A navigator that follows its instruction has `p_own` well above `p_other_path` at every step, not
 only the first.
 """

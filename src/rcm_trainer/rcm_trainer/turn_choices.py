@@ -19,9 +19,7 @@ from rcm_core.geometry import direction
 from rcm_core.graph import NavGraph
 from rcm_world.generate import PathLimits
 from rcm_world.grounding import plausible_paths
-from rcm_world.instructions import turn_word
-
-CLIMB = 0.5  # metres of height between two viewpoints that make a stair step
+from rcm_world.instructions import CLIMB, turn_word
 
 
 def turn_words(graph: NavGraph, path: list[int], heading: float) -> tuple[str, ...]:

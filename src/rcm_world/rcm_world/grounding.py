@@ -32,7 +32,7 @@ from rcm_core.geometry import direction
 from rcm_core.graph import NavGraph
 
 from . import lexicon as lx
-from .instructions import LANDMARK_RADIUS, turn_word
+from .instructions import CLIMB, LANDMARK_RADIUS, turn_word
 from .layout import House
 
 if TYPE_CHECKING:
@@ -102,7 +102,7 @@ class PathDescriber:
             out |= AROUND_WORDS if tw == "around" else {tw} if tw in ("left", "right") else set()
         for a, b in zip(path, path[1:]):
             dz = vps[b].position[2] - vps[a].position[2]
-            if abs(dz) > 0.5:
+            if abs(dz) > CLIMB:
                 out.add("up" if dz > 0 else "down")
         return frozenset(out)
 

@@ -25,6 +25,7 @@ MIN_WORDS, MAX_WORDS = 18, 36
 LANDMARK_RADIUS = 2.6  # metres from a path viewpoint for an object to count as passed
 FRONTED = 0.35  # how often a clause puts its landmark or room first ("at the sofa, turn left")
 MERGED = 0.35  # how often a room entered and the turn after it become one clause
+CLIMB = 0.5  # metres of height between two viewpoints that make a step up or down the stairs
 
 
 @dataclass
@@ -74,9 +75,9 @@ def path_events(house: House, path: list[int], start_heading: float) -> list[Eve
     for i in range(1, len(path)):
         v = vps[path[i]]
         prev = vps[path[i - 1]]
-        if v.position[2] - prev.position[2] > 0.5 and not any(e.kind == "stairs" for e in events):
+        if v.position[2] - prev.position[2] > CLIMB and not any(e.kind == "stairs" for e in events):
             events.append(Event("stairs", "up"))
-        elif prev.position[2] - v.position[2] > 0.5 and not any(e.kind == "stairs" for e in events):
+        elif prev.position[2] - v.position[2] > CLIMB and not any(e.kind == "stairs" for e in events):
             events.append(Event("stairs", "down"))
         if v.door >= 0:
             events.append(Event("door", optional=True))
