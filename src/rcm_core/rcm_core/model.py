@@ -177,6 +177,13 @@ class Dropout(nn.Module):
         return f"p={self.p}"
 
 
+def best_match(scores: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """scores [B, M, N] (masked items already -inf), mask [B, N] or None -> [B, M]: a soft maximum over
+    the valid items, logsumexp_j s_j - log |valid|, 0 where every valid item scores 0."""
+    n = mask.sum(1).clamp(min=1).float()[:, None] if mask is not None else scores.new_tensor(float(scores.shape[2]))
+    return torch.logsumexp(scores, 2) - torch.log(n)
+
+
 class Attention(nn.Module):
     """attention(q, X) = sum_j softmax(q W_q (x_j W_x)^T) x_j, masked."""
 
@@ -206,9 +213,7 @@ class Attention(nn.Module):
         result = (out.squeeze(1), weights.squeeze(1)) if single else (out, weights)
         if not strength:
             return result
-        n = (mask.sum(1).clamp(min=1).float()[:, None] if mask is not None
-             else torch.full_like(scores[:, :, 0], scores.shape[2]))
-        match = torch.logsumexp(scores, 2) - torch.log(n)  # [B, M]
+        match = best_match(scores, mask)  # [B, M]
         return (*result, match.squeeze(1) if single else match)
 
 
@@ -466,5 +471,4 @@ class Navigator(nn.Module):
         h = self.w_h(self.drop(words.to(g.dtype)))  # [B, L, A]
         s = torch.bmm(g, h.transpose(1, 2)).float() / math.sqrt(g.shape[-1])  # [B, T*K, L]
         s = s.masked_fill(~word_mask[:, None, :], float("-inf"))
-        n = word_mask.sum(1).clamp(min=1).float()[:, None]
-        return (torch.logsumexp(s, 2) - torch.log(n)).view(b, t, k)
+        return best_match(s, word_mask).view(b, t, k)

@@ -124,7 +124,13 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
     kinds = decision_kinds(dataset, episodes, max_steps)
     moves = [(kinds[t] == STRAIGHT)[kinds[t] >= STRAIGHT] for t in range(min(steps, len(kinds)))]
     out["p_straightest"] = [float(m.mean()) if m.size else float("nan") for m in moves]
-    p_own_all, p_other_all = p_own, p_other
+    is_open = OpenDecisions(dataset).mask(episodes, len(active))
+    open_decisions = {}
+    for name, sel in (("open", active & is_open), ("settled", active & ~is_open)):
+        if sel.any():
+            open_decisions[name] = {"decisions": int(sel.sum()), "p_own": float(p_own[sel].mean()),
+                                    "p_other_path": float(p_other[sel].mean()),
+                                    "p_names_swapped": float(p_names[sel].mean())}
     n = min(len(kinds), len(p_own))
     kinds, p_own, p_other = kinds[:n], p_own[:n], p_other[:n]
     by_kind = {}
@@ -135,18 +141,7 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
                 by_kind[f"{name}_{when}"] = {"decisions": int(sel.sum()), "p_own": float(p_own[rows][sel].mean()),
                                              "p_other_path": float(p_other[rows][sel].mean())}
     out["by_kind"] = by_kind
-    opened = OpenDecisions(dataset)
-    is_open = np.zeros_like(active)
-    for b, e in enumerate(episodes):
-        for t in opened(e):
-            if t < len(is_open):
-                is_open[t, b] = True
-    out["open_decisions"] = {}
-    for name, sel in (("open", active & is_open), ("settled", active & ~is_open)):
-        if sel.any():
-            out["open_decisions"][name] = {"decisions": int(sel.sum()), "p_own": float(p_own_all[sel].mean()),
-                                           "p_other_path": float(p_other_all[sel].mean()),
-                                           "p_names_swapped": float(p_names[sel].mean())}
+    out["open_decisions"] = open_decisions
     return out
 
 

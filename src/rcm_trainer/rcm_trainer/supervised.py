@@ -67,12 +67,8 @@ def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback:
     ro = agent.rollout(ctx.env, batch, feedback, generator=generator, feature_masks=masks)
     mask = ro.active_mask().to(ctx.device)  # [T, B]
     if feedback == "teacher" and open_steps is not None and open_step_weight > 0:
-        weight = torch.ones_like(mask)
-        for b, episode in enumerate(batch):
-            for t in open_steps(episode):
-                if t < weight.shape[0]:
-                    weight[t, b] += open_step_weight
-        mask = mask * weight
+        opened = torch.from_numpy(open_steps.mask(batch, mask.shape[0])).to(mask)
+        mask = mask * (1 + open_step_weight * opened)
     return (torch.stack(ro.target_nll) * mask).sum() / mask.sum()
 
 

@@ -14,6 +14,7 @@ generator, so it works on real R2R graphs too.
 
 from __future__ import annotations
 
+import numpy as np
 from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.geometry import direction
 from rcm_core.graph import NavGraph
@@ -69,3 +70,12 @@ class OpenDecisions:
             self._cache[key] = open_decisions(graph, [graph.index[v] for v in episode.path], episode.heading,
                                               self.limits)
         return self._cache[key]
+
+    def mask(self, episodes: list[Episode], steps: int) -> np.ndarray:
+        """[steps, B] bool: decision t of episode b is open (decisions past `steps` are left out)."""
+        out = np.zeros((steps, len(episodes)), bool)
+        for b, episode in enumerate(episodes):
+            for t in self(episode):
+                if t < steps:
+                    out[t, b] = True
+        return out
