@@ -1037,6 +1037,37 @@ def test_turn_dropout_removes_the_turn_words_of_a_share_of_the_episodes(tiny_wor
         load_config(sets=["supervised.turn_dropout=1.5"])
 
 
+def test_turn_dropout_schedule_moves_from_start_to_end_over_the_stage(tiny_world: Path, tmp_path: Path,
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    import rcm_trainer.supervised as supervised
+    from rcm_trainer.context import Context
+    from rcm_trainer.word_classes import TURN
+
+    from rcm_trainer.config import SupervisedConfig, load_config
+
+    assert supervised.turn_dropout_at(SupervisedConfig(turn_dropout=0.5), 900) == 0.5  # no end: constant
+    cfg = SupervisedConfig(iterations=5, turn_dropout=1.0, turn_dropout_end=0.5)
+    assert [supervised.turn_dropout_at(cfg, i) for i in (0, 2, 4, 9)] == [1.0, 0.75, 0.5, 0.5]
+    seen: list[list] = []
+    original = supervised.sl_loss
+
+    def recording(agent, ctx, batch, *args, **kwargs):
+        seen.append(batch)
+        return original(agent, ctx, batch, *args, **kwargs)
+
+    monkeypatch.setattr(supervised, "sl_loss", recording)
+    ctx = Context.create(small_config(tiny_world, tmp_path, "supervised.iterations=3", "supervised.turn_dropout=1",
+                                      "supervised.turn_dropout_end=0", "common.batch_size=16"))
+    supervised.train_supervised(ctx, ctx.new_navigator(), "sl")
+    with_turns = [sum(bool(TURN.search(e.instruction)) for e in b) for b in seen]
+    assert len(seen) == 3 and with_turns[0] == 0  # p = 1 at the first iteration: every turn word gone
+    assert with_turns[-1] > 0.8 * len(seen[-1])
+    plain = {e.instr_id: e.instruction for e in ctx.dataset.splits["train"]}
+    assert all(e.instruction == plain[e.instr_id] for e in seen[-1])  # p = 0 at the last: none dropped
+    with pytest.raises(ValueError, match="supervised.turn_dropout_end"):
+        load_config(sets=["supervised.turn_dropout_end=1.5"])
+
+
 def test_sil_rounds_keep_each_instructions_best_trajectory_of_any_round(tiny_world: Path, tiny_models: dict,
                                                                          tmp_path: Path) -> None:
     from rcm_trainer.context import Context

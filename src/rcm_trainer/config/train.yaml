@@ -55,6 +55,7 @@ supervised:
   anneal_on_original: false
   env_dropout: 0.0
   turn_dropout: 0.0
+  turn_dropout_end: -1.0
   open_step_weight: 0.0
 rl:
   iterations: 200

@@ -121,6 +121,9 @@ class SupervisedConfig:
     # > 0: each training episode loses its turn words with this probability, so that the names of rooms
     # and objects must carry it (supervised.py; a deviation)
     turn_dropout: float = 0.0
+    # >= 0: turn_dropout becomes a schedule, linear from turn_dropout at the first iteration to this at
+    # the last (supervised.py); below 0 (the default): turn_dropout throughout
+    turn_dropout_end: float = -1.0
     # > 0: under teacher forcing, the decisions the turn words leave open (turn_choices.py) weigh
     # 1 + this in the loss (supervised.py; a deviation)
     open_step_weight: float = 0.0
@@ -257,6 +260,9 @@ def check_ranges(cfg: TrainConfig) -> TrainConfig:
         raise ValueError(f"sil.temperature must be > 0, got {cfg.sil.temperature}")
     if not 0.0 <= cfg.supervised.turn_dropout <= 1.0:
         raise ValueError(f"supervised.turn_dropout must be in [0, 1], got {cfg.supervised.turn_dropout}")
+    if not (cfg.supervised.turn_dropout_end < 0 or cfg.supervised.turn_dropout_end <= 1.0):
+        raise ValueError(f"supervised.turn_dropout_end must be in [0, 1] (or below 0: off), "
+                         f"got {cfg.supervised.turn_dropout_end}")
     if not 0.0 <= cfg.supervised.open_step_weight <= 100.0:
         raise ValueError(f"supervised.open_step_weight must be in [0, 100], got {cfg.supervised.open_step_weight}")
     for key in ("critic", "supervised"):

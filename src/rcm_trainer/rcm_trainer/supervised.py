@@ -20,7 +20,9 @@ sees its views and candidates with one set of image channels dropped along its w
 without its turn words ("left", "right", "straight", "around"; `word_classes.without_turns`), so that
 only the names of rooms and objects tell those episodes' decisions apart. The language-use check shows
 that the navigators follow the turns and not the names (swapping every name costs them at most 2.5
-points on val_unseen).
+points on val_unseen). `turn_dropout_end` >= 0 makes it a schedule: p moves linearly from
+`turn_dropout` at the first iteration to `turn_dropout_end` at the stage's last (the anneal keeps the
+end value), so that a navigator first made to read the names can learn the turns beside them.
 
 `open_step_weight` w > 0 (a deviation, off by default): under teacher forcing, the decisions that the
 turn words leave open (`turn_choices`: another path of the split's shape from the same start, with the
@@ -30,7 +32,7 @@ is the weighted mean. Those are the decisions only the names can settle.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 
 import numpy as np
@@ -40,6 +42,7 @@ from rcm_core.env_dropout import channel_masks
 from rcm_core.model import Navigator
 from rcm_core.rollout import NavigatorAgent
 
+from .config import SupervisedConfig
 from .context import Context, FitResult, batches, fit
 from .turn_choices import OpenDecisions
 from .word_classes import without_turns
@@ -75,7 +78,21 @@ def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback:
 def drop_turns(batches_of: Iterator[list[Episode]], p: float, rng: np.random.Generator) -> Iterator[list[Episode]]:
     """Each batch with each episode's turn words removed with probability `p` (the batch order kept)."""
     for batch in batches_of:
-        yield [replace(e, instruction=without_turns(e.instruction)) if rng.random() < p else e for e in batch]
+        yield drop_batch_turns(batch, p, rng)
+
+
+def drop_batch_turns(batch: list[Episode], p: float, rng: np.random.Generator) -> list[Episode]:
+    """The batch with each episode's turn words removed with probability `p` (one draw per episode)."""
+    return [replace(e, instruction=without_turns(e.instruction)) if rng.random() < p else e for e in batch]
+
+
+def turn_dropout_at(cfg: SupervisedConfig, iteration: int) -> float:
+    """The turn-dropout probability at `iteration` of the main phase: `turn_dropout` throughout, or,
+    with `turn_dropout_end` >= 0, linear from `turn_dropout` at 0 to `turn_dropout_end` at the last."""
+    if cfg.turn_dropout_end < 0:
+        return cfg.turn_dropout
+    frac = min(iteration / max(cfg.iterations - 1, 1), 1.0)
+    return cfg.turn_dropout + (cfg.turn_dropout_end - cfg.turn_dropout) * frac
 
 
 def selection_score(ctx: Context, model: Navigator) -> dict:
@@ -95,26 +112,32 @@ def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Epi
     agent = ctx.agent(model)
     data = ctx.dataset.splits["train"] + list(extra or [])
     it = batches(data, ctx.cfg.common.batch_size, ctx.rng(stage))
-    if cfg.turn_dropout > 0:  # a stream of its own, so that the switch off leaves the batches as they were
-        it = drop_turns(it, cfg.turn_dropout, ctx.rng(stage + "/turn_dropout"))
+    # a stream of its own, so that the switch off leaves the batches as they were
+    turns_rng = ctx.rng(stage + "/turn_dropout") if cfg.turn_dropout > 0 or cfg.turn_dropout_end > 0 else None
     gen = torch.Generator().manual_seed(ctx.cfg.common.seed)
     mask_rng = ctx.rng(stage + "/env_dropout")
     open_steps = OpenDecisions(ctx.dataset) if cfg.open_step_weight > 0 else None
 
-    def phase(name: str, lr: float, iterations: int, it) -> FitResult:
+    def phase(name: str, lr: float, iterations: int, it, turn_p: Callable[[int], float]) -> FitResult:
+        def batch(i: int) -> list[Episode]:
+            b = next(it)
+            return drop_batch_turns(b, turn_p(i), turns_rng) if turns_rng is not None else b
+
         return fit(ctx, name, model, lr, iterations, cfg.patience,
-                   lambda _: (sl_loss(agent, ctx, next(it), cfg.feedback, gen, cfg.student_weight, cfg.env_dropout,
+                   lambda i: (sl_loss(agent, ctx, batch(i), cfg.feedback, gen, cfg.student_weight, cfg.env_dropout,
                                       mask_rng, open_steps, cfg.open_step_weight), {}),
                    lambda: selection_score(ctx, model), "spl", weight_decay=cfg.weight_decay)
 
     if not 0.0 < cfg.anneal_factor <= 1.0:
         raise ValueError(f"supervised.anneal_factor {cfg.anneal_factor} must be in (0, 1]")
-    main = phase(stage, cfg.lr, cfg.iterations, it)
+    main = phase(stage, cfg.lr, cfg.iterations, it, lambda i: turn_dropout_at(cfg, i))
     if cfg.anneal_iterations <= 0:
         return main
     if cfg.anneal_on_original and extra:  # a stream of its own, so the switch leaves phase one as it was
         it = batches(ctx.dataset.splits["train"], ctx.cfg.common.batch_size, ctx.rng(stage + "_anneal"))
-    tail = phase(f"{stage}_anneal", cfg.lr * cfg.anneal_factor, cfg.anneal_iterations, it)  # from main's best
+    end_p = turn_dropout_at(cfg, cfg.iterations)
+    tail = phase(f"{stage}_anneal", cfg.lr * cfg.anneal_factor, cfg.anneal_iterations, it,  # from main's best
+                 lambda _: end_p)
     # iterations counted on from the first phase's best checkpoint, where the anneal starts
     history = main.history + [{**h, "iteration": main.best_iteration + h["iteration"]} for h in tail.history]
     best_it = main.best_iteration + tail.best_iteration
