@@ -1015,7 +1015,7 @@ def test_the_language_table_marks_figures_that_older_summaries_lack() -> None:
 
 def test_turn_dropout_removes_the_turn_words_of_a_share_of_the_episodes(tiny_world: Path, tmp_path: Path) -> None:
     from rcm_trainer.context import Context
-    from rcm_trainer.supervised import drop_turns, train_supervised
+    from rcm_trainer.supervised import drop_batch_turns, train_supervised
     from rcm_trainer.word_classes import TURN
 
     from rcm_trainer.config import load_config
@@ -1024,9 +1024,12 @@ def test_turn_dropout_removes_the_turn_words_of_a_share_of_the_episodes(tiny_wor
     eps = ctx.dataset.splits["train"]
     assert sum(bool(TURN.search(e.instruction)) for e in eps) > 0.8 * len(eps)
     batches_in = [eps[i:i + 8] for i in range(0, len(eps), 8)]
-    none = list(drop_turns(iter(batches_in), 0.0, np.random.default_rng(0)))
-    every = list(drop_turns(iter(batches_in), 1.0, np.random.default_rng(0)))
-    half = [e for b in drop_turns(iter(batches_in), 0.5, np.random.default_rng(0)) for e in b]
+    rng = np.random.default_rng(0)
+    none = [drop_batch_turns(b, 0.0, rng) for b in batches_in]
+    rng = np.random.default_rng(0)
+    every = [drop_batch_turns(b, 1.0, rng) for b in batches_in]
+    rng = np.random.default_rng(0)
+    half = [e for b in batches_in for e in drop_batch_turns(b, 0.5, rng)]
     assert none == batches_in
     assert not any(TURN.search(e.instruction) for b in every for e in b)
     assert [e.instr_id for b in every for e in b] == [e.instr_id for e in eps]  # same episodes, same order

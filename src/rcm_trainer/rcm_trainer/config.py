@@ -260,7 +260,7 @@ def check_ranges(cfg: TrainConfig) -> TrainConfig:
         raise ValueError(f"sil.temperature must be > 0, got {cfg.sil.temperature}")
     if not 0.0 <= cfg.supervised.turn_dropout <= 1.0:
         raise ValueError(f"supervised.turn_dropout must be in [0, 1], got {cfg.supervised.turn_dropout}")
-    if not (cfg.supervised.turn_dropout_end < 0 or cfg.supervised.turn_dropout_end <= 1.0):
+    if cfg.supervised.turn_dropout_end > 1.0:  # below 0: the schedule is off
         raise ValueError(f"supervised.turn_dropout_end must be in [0, 1] (or below 0: off), "
                          f"got {cfg.supervised.turn_dropout_end}")
     if not 0.0 <= cfg.supervised.open_step_weight <= 100.0:

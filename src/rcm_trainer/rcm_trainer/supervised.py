@@ -32,7 +32,7 @@ is the weighted mean. Those are the decisions only the names can settle.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -73,12 +73,6 @@ def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback:
         opened = torch.from_numpy(open_steps.mask(batch, mask.shape[0])).to(mask)
         mask = mask * (1 + open_step_weight * opened)
     return (torch.stack(ro.target_nll) * mask).sum() / mask.sum()
-
-
-def drop_turns(batches_of: Iterator[list[Episode]], p: float, rng: np.random.Generator) -> Iterator[list[Episode]]:
-    """Each batch with each episode's turn words removed with probability `p` (the batch order kept)."""
-    for batch in batches_of:
-        yield drop_batch_turns(batch, p, rng)
 
 
 def drop_batch_turns(batch: list[Episode], p: float, rng: np.random.Generator) -> list[Episode]:
