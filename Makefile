@@ -11,7 +11,7 @@ export ROS_DOMAIN_ID ?= $(shell echo $$(( $$$$ % 90 + 10 )))
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: all install demo test world baselines bench results lint clean colcon
+.PHONY: all install demo test world baselines bench results results-long lint clean colcon
 
 all: install
 
@@ -62,6 +62,10 @@ bench: world
 # The paper's tables on the default world (3 seeds; about an hour on 2 cores).
 results: world
 	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/v7 --seeds 0 1 2 --results results/v7 --set rl.iterations=600 --set rl.patience=100
+
+# pipeline v12's schedule (about 160 min a seed on 2 cores); resumes per seed and stage
+results-long: world
+	$(BIN)/rcm_train pipeline --schedule long --data $(DATA)/default --out runs/v12 --seeds 0 1 2 --results results/v12
 
 lint: install
 	$(BIN)/ruff check src tests bench tools

@@ -10,9 +10,9 @@
     rcm_train reading --checkpoint runs/x/sl.pt [--split train]        # at which steps does it read?
     rcm_train critic-check --checkpoint runs/x/sl.pt --critic C [--plot roc.png]  # does the critic tell?
 
-Options shared by all: --schedule quick (a 10-minute smoke run), --config YAML, --set stage.key=value
-(repeatable), --data, --out, --seed, --device. Under `torchrun --nproc_per_node N` the stages train
-data-parallel (gloo on CPU, nccl on GPU).
+Options shared by all: --schedule quick (a 10-minute smoke run) or long (pipeline v12's), --config YAML,
+--set stage.key=value (repeatable), --data, --out, --seed, --device. Under `torchrun --nproc_per_node N`
+the stages train data-parallel (gloo on CPU, nccl on GPU).
 """
 
 from __future__ import annotations
@@ -43,7 +43,8 @@ def _parser() -> argparse.ArgumentParser:
     def add(name: str, help_: str) -> argparse.ArgumentParser:  # the options every training command shares
         p = sub.add_parser(name, help=help_)
         p.add_argument("--config", type=Path)
-        p.add_argument("--schedule", default="default", help="default, or quick (a 10-minute smoke run)")
+        p.add_argument("--schedule", default="default",
+                       help="default; quick (a 10-minute smoke run); long (pipeline v12's, about 160 min a seed)")
         p.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=VALUE")
         p.add_argument("--data")
         p.add_argument("--out")

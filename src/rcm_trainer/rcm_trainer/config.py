@@ -230,6 +230,10 @@ def apply_overrides(cfg: TrainConfig, data: dict | None = None, sets: list[str] 
 # Named schedules: overrides of the defaults above, applied before --config and --set.
 # quick: a smoke run of every stage and table of the pipeline (one seed of the default world within
 # 10 minutes on 2 cores, measured in the README); its figures are not results.
+# long: pipeline v12's schedule (docs/experiments.md, "Pipeline v12"): the speaker of v11 (weight
+# decay 0, dropout 0.2, 3000 iterations) and every supervised stage at weight decay 0, 3000
+# iterations, turn dropout 0.5. It lifts val_seen SR from about 50 to 60 and more, and costs about
+# 160 minutes a seed on 2 cores, so it is outside the one-hour budget the defaults keep.
 SCHEDULES: dict[str, dict[str, dict[str, Any]]] = {
     "default": {},
     "quick": {"common": {"eval_every": 25},
@@ -238,6 +242,9 @@ SCHEDULES: dict[str, dict[str, dict[str, Any]]] = {
               "supervised": {"iterations": 150, "patience": 3},
               "rl": {"iterations": 25, "patience": 2},
               "sil": {"iterations": 10, "explore_limit": 96, "patience": 2}},
+    "long": {"critic": {"iterations": 3000, "patience": 100, "weight_decay": 0.0, "dropout": 0.2},
+             "supervised": {"iterations": 3000, "patience": 100, "weight_decay": 0.0, "turn_dropout": 0.5},
+             "rl": {"iterations": 600, "patience": 100}},
 }
 
 
