@@ -63,7 +63,7 @@ bench: world
 results: world
 	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/v7 --seeds 0 1 2 --results results/v7 --set rl.iterations=600 --set rl.patience=100
 
-# pipeline v12's schedule (about 160 min a seed on 2 cores); resumes per seed and stage
+# pipeline v12's schedule (140-160 min a seed on 2 cores); resumes per seed and stage
 results-long: world
 	$(BIN)/rcm_train pipeline --schedule long --data $(DATA)/default --out runs/v12 --seeds 0 1 2 --results results/v12
 

@@ -625,14 +625,17 @@ def test_the_quick_schedule_shortens_every_stage_and_yields_to_set(capsys: pytes
 def test_the_long_schedule_is_pipeline_v12s_command_line() -> None:
     """`--schedule long` stands for the --set values pipeline v12 recorded in its tables (all but
     common.*, which are the machine's), so the schedule reproduces what results/v12 reports."""
+    import shlex
+
+    from rcm_trainer.cli import _parser
+
     from rcm_trainer.config import TrainConfig
 
     tables = Path(__file__).resolve().parents[1] / "results/v12/tables.md"
     command = next(line for line in tables.read_text().splitlines() if line.startswith("rcm_train pipeline"))
-    words = command.split()
-    value = {w: words[i + 1] for i, w in enumerate(words[:-1]) if w == "--schedule"}
-    sets = [words[i + 1] for i, w in enumerate(words) if w == "--set" and not words[i + 1].startswith("common.")]
-    long, by_hand = load_config(None, [], "long"), load_config(None, sets, value.get("--schedule", "default"))
+    args = _parser().parse_args(shlex.split(command)[1:])  # read as the trainer's own command line reads it
+    sets = [s for s in args.set if not s.startswith("common.")]
+    long, by_hand = load_config(None, [], "long"), load_config(args.config, sets, args.schedule)
     assert long.to_dict() == by_hand.to_dict()
     assert long.to_dict() != TrainConfig().to_dict()
     assert load_config(None, ["supervised.iterations=5"], "long").supervised.iterations == 5  # --set comes last

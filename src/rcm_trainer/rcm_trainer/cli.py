@@ -44,7 +44,7 @@ def _parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_)
         p.add_argument("--config", type=Path)
         p.add_argument("--schedule", default="default",
-                       help="default; quick (a 10-minute smoke run); long (pipeline v12's, about 160 min a seed)")
+                       help="default; quick (a 10-minute smoke run); long (pipeline v12's, 140-160 min a seed)")
         p.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=VALUE")
         p.add_argument("--data")
         p.add_argument("--out")

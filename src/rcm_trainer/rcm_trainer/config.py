@@ -232,8 +232,8 @@ def apply_overrides(cfg: TrainConfig, data: dict | None = None, sets: list[str] 
 # 10 minutes on 2 cores, measured in the README); its figures are not results.
 # long: pipeline v12's schedule (docs/experiments.md, "Pipeline v12"): the speaker of v11 (weight
 # decay 0, dropout 0.2, 3000 iterations) and every supervised stage at weight decay 0, 3000
-# iterations, turn dropout 0.5. It lifts val_seen SR from about 50 to 60 and more, and costs about
-# 160 minutes a seed on 2 cores, so it is outside the one-hour budget the defaults keep.
+# iterations, turn dropout 0.5. It lifts val_seen SR from about 50 to 60 and more, and costs 140-160
+# minutes a seed on 2 cores, so it is outside the one-hour budget the defaults keep.
 SCHEDULES: dict[str, dict[str, dict[str, Any]]] = {
     "default": {},
     "quick": {"common": {"eval_every": 25},
