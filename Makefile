@@ -63,7 +63,8 @@ bench: world
 results: world
 	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/v7 --seeds 0 1 2 --results results/v7 --set rl.iterations=600 --set rl.patience=100
 
-# pipeline v12's schedule (140-160 min a seed on 2 cores); resumes per seed and stage
+# pipeline v12's schedule (140-160 min a seed on 2 cores with AMX bf16); resumes per seed and stage,
+# and takes a seed kept in results/v12/seedN/ without training it again
 results-long: world
 	$(BIN)/rcm_train pipeline --schedule long --data $(DATA)/default --out runs/v12 --seeds 0 1 2 --results results/v12
 

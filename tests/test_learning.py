@@ -590,6 +590,38 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     row = next(r for r in (tmp_path / "results" / "tables.md").read_text().splitlines()
                if r.startswith("| val_seen perplexity |"))
     assert row.split("|")[2].strip() not in ("-", ""), row  # seed 0's cell
+    # seeds trained in separate sittings: a seed with only its summary left (as committed under
+    # results/) is aggregated, and the plots come from the first seed that still holds its models
+    kept = tmp_path / "kept"
+    (tmp_path / "runs" / "seed0").rename(kept)
+    (tmp_path / "runs" / "seed0").mkdir()
+    (kept / "summary.json").rename(tmp_path / "runs" / "seed0" / "summary.json")
+    argv[argv.index("--results") + 1] = str(tmp_path / "res_b")
+    assert main(argv) == 0
+    assert json.loads((tmp_path / "res_b" / "pipeline_time.json").read_text())["plots_seed"] == 1
+    assert json.loads((tmp_path / "res_b" / "tables.json").read_text())["aggregate"] == \
+        json.loads((tmp_path / "results" / "tables.json").read_text())["aggregate"]
+    assert (tmp_path / "res_b" / "training_curves.png").stat().st_size > 10_000
+    for stale in ("rl_rcm.pt", "critic.pt"):  # no seed holds its models: the tables, and no plots
+        (tmp_path / "runs" / "seed1" / stale).unlink()
+    argv[argv.index("--results") + 1] = str(tmp_path / "res_c")
+    assert main(argv) == 0
+    assert json.loads((tmp_path / "res_c" / "pipeline_time.json").read_text())["plots_seed"] is None
+    assert (tmp_path / "res_c" / "tables.md").exists() and not list((tmp_path / "res_c").glob("*.png"))
+    # a fresh checkout: no run directory at all, the seeds' summaries kept in the results directory
+    for seed in (0, 1):
+        kept = json.loads((tmp_path / "results" / f"seed{seed}" / "summary.json").read_text())
+        assert kept["seed"] == seed and kept["selected"], seed  # with its early-stopping choices
+    argv[argv.index("--out") + 1] = str(tmp_path / "fresh_runs")
+    argv[argv.index("--results") + 1] = str(tmp_path / "results")
+    committed = json.loads((tmp_path / "results" / "tables.json").read_text())
+    (tmp_path / "results" / "notes.md").write_text("Seed 1's critic was paused for a CI run.\n")
+    assert main(argv) == 0
+    md = (tmp_path / "results" / "tables.md").read_text()
+    assert "```\n\nSeed 1's critic was paused for a CI run.\n\n## Table 2" in md  # the notes, kept
+    again = json.loads((tmp_path / "results" / "tables.json").read_text())
+    assert again["aggregate"] == committed["aggregate"] and again["per_seed"] == committed["per_seed"]
+    assert not list((tmp_path / "fresh_runs").glob("seed*/*.pt"))  # nothing was trained again
 
 
 def test_a_critic_checkpoint_without_its_figures_gets_them_from_its_stage_log(tmp_path: Path) -> None:

@@ -21,6 +21,7 @@ import argparse
 import json
 import os
 import shlex
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -271,21 +272,66 @@ def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") 
 
     t0 = time.perf_counter()
     base = Path(cfg.common.out)
-    done = [run_seed(cfg, s, base) for s in seeds]
+    done = []
+    for seed in seeds:
+        run, kept = base / f"seed{seed}", results_dir / f"seed{seed}"
+        _take_kept_seed(run, kept)
+        summary = run_seed(cfg, seed, base)
+        # the early-stopping choices come from the stage logs; a seed taken from its kept summary has
+        # no logs here, so it keeps the choices recorded with it
+        summary["selected"] = selected_iterations(run) or summary.get("selected", {})
+        _keep_seed(summary, run, kept)
+        done.append(summary)
     total = time.perf_counter() - t0
-    for s in done:
-        s["selected"] = selected_iterations(base / f"seed{s['seed']}")
     commands = [f"make world  # rcm_world --preset default --out {cfg.common.data}", argv_text or "rcm_train pipeline"]
     report = write_tables(done, results_dir, commands)
-    make_plots(cfg, seeds[0], base, results_dir)
+    # seeds may be trained in separate sittings and only their summaries kept (results/<run>/seed*/),
+    # so the plots come from the first seed whose run directory still holds its models and logs
+    drawn = next((s for s in seeds if _has_models(base / f"seed{s}")), None)
+    if drawn is None:
+        print(f"plots not drawn: no seed's run directory under {base} holds rl_rcm.pt and critic.pt "
+              f"(only summaries); the tables are written")
+    else:
+        make_plots(cfg, drawn, base, results_dir)
+        print(f"plots drawn from seed {drawn}'s models")
     # wall_seconds is this invocation's; a seed taken from its summary.json took no time here, so each
     # seed's own stage seconds (when its stages ran, perhaps in an earlier invocation) come too
     (results_dir / "pipeline_time.json").write_text(json.dumps({
-        "seeds": seeds, "wall_seconds": total,
+        "seeds": seeds, "plots_seed": drawn, "wall_seconds": total,
         "stage_seconds_per_seed": {str(s["seed"]): sum(s["timings"].values()) for s in done}}))
     print((results_dir / "tables.md").read_text())
     print(f"pipeline wall time: {total:.0f} s for {len(seeds)} seeds")
     return 0 if report else 1
+
+
+# what a finished seed leaves in the results directory (committed), so that seeds run in separate
+# sittings, on fresh checkouts without the run directory, are aggregated without training them again
+KEPT_FILES = ("summary.json", "critic_check_val_unseen.json")
+
+
+def _take_kept_seed(run: Path, kept: Path) -> None:
+    """A seed whose run directory has no summary but whose results directory keeps one is finished:
+    copy its kept files into the run directory, where `run_seed` takes it from its summary."""
+    if (run / "summary.json").exists() or not (kept / "summary.json").exists() or kept.resolve() == run.resolve():
+        return
+    run.mkdir(parents=True, exist_ok=True)
+    for name in KEPT_FILES:
+        if (kept / name).exists() and not (run / name).exists():
+            shutil.copyfile(kept / name, run / name)
+    print(f"[seed {run.name.removeprefix('seed')}] kept in {kept}: taken from its summary.json")
+
+
+def _keep_seed(summary: dict, run: Path, kept: Path) -> None:
+    if kept.resolve() == run.resolve():  # --results is --out: the run directory keeps it already
+        return
+    kept.mkdir(parents=True, exist_ok=True)
+    (kept / "summary.json").write_text(json.dumps(summary, indent=1))
+    if (run / "critic_check_val_unseen.json").exists():
+        shutil.copyfile(run / "critic_check_val_unseen.json", kept / "critic_check_val_unseen.json")
+
+
+def _has_models(run: Path) -> bool:
+    return (run / "rl_rcm.pt").exists() and (run / "critic.pt").exists()
 
 
 def make_plots(cfg, seed: int, base: Path, results_dir: Path) -> None:

@@ -6,7 +6,9 @@ with augmentation; seq2seq with and without) -> RL (RCM; - intrinsic; - cross-mo
 val_unseen and test; the Speaker-Follower model also with critic-reranked beam search; and every
 trained row gets the language-use check on val_seen and val_unseen (`language_use.py`). A finished
 stage is loaded from its checkpoint when the pipeline is run again (resumable), and a finished seed
-from its `summary.json` (delete that file to evaluate the seed's models again).
+from its `summary.json` (delete that file to evaluate the seed's models again). `rcm_train pipeline`
+keeps each finished seed's summary in the results directory too (`<results>/seed<N>/`, committed), and
+takes a seed from there when its run directory is gone, so seeds run in separate sittings aggregate.
 """
 
 from __future__ import annotations

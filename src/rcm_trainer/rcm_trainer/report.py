@@ -103,13 +103,19 @@ def findings(agg: dict) -> list[dict]:
     return out
 
 
+NOTES_FILE = "notes.md"
+
+
 def write_tables(seeds: list[dict], out: Path, commands: list[str]) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     agg = aggregate(seeds)
     found = findings(agg)
     n = len(seeds)
+    # what the tables cannot say (a stage copied in, a pause), written once beside them and kept in
+    # every regeneration
+    notes = (out / NOTES_FILE).read_text().strip() if (out / NOTES_FILE).exists() else ""
     text = [f"# RCM + SIL on the procedural world ({n} seed{'s' if n > 1 else ''}: mean ± std)", "",
-            "Commands:", "", "```", *commands, "```", "",
+            "Commands:", "", "```", *commands, "```", "", *([notes, ""] if notes else []),
             "## Table 2 (ablation): val_seen and val_unseen", "",
             table(agg, ABLATION_ROWS, ("val_seen", "val_unseen")), "",
             "## Table 1 (comparison): test", "", table(agg, COMPARISON_ROWS, ("test",)), "",
