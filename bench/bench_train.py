@@ -38,9 +38,11 @@ SHAPES = ((2304, 640, 256), (4096, 512, 512), (1024, 1280, 2048), (2048, 2048, 2
 
 
 def matmul_rates(repeats: int = 20) -> dict:
-    """GFLOP/s of fp32 and bf16 matmuls at SHAPES (median of `repeats`)."""
+    """GFLOP/s of fp32 matmuls at SHAPES (median of `repeats`), and of bf16 ones where the CPU runs bf16
+    natively: elsewhere torch emulates them on one thread (minutes per shape), and the trainer's
+    `precision: auto` runs fp32 there anyway."""
     out = {}
-    for dtype in (torch.float32, torch.bfloat16):
+    for dtype in (torch.float32, torch.bfloat16) if native_bf16("cpu") else (torch.float32,):
         rates = {}
         for m, k, n in SHAPES:
             a, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype)
@@ -119,6 +121,17 @@ def bench(data: Path, out: Path, iterations: int, precision: str, batch: int) ->
     return result
 
 
+def _cpu_model() -> str:
+    """The CPU's model name (Linux), so that figures from different machines are told apart."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path("data/default"))
@@ -132,10 +145,12 @@ def main() -> None:
         args.precisions = ["fp32", "bf16"] if native_bf16("cpu") else ["fp32"]
     torch.set_num_threads(2)
     rates = matmul_rates()
-    report = {"machine": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
+    report = {"machine": platform.processor() or platform.machine(), "cpu": _cpu_model(),
+              "native_bf16": native_bf16("cpu"), "threads": torch.get_num_threads(),
               "torch": torch.__version__, "matmul_gflops": rates, "runs": []}
-    print(f"matmul GFLOP/s at the trainer's shapes: fp32 best {rates['fp32']['best']:.0f}, "
-          f"bf16 best {rates['bf16']['best']:.0f}")
+    bf16_best = rates["bf16"]["best"] if "bf16" in rates else None
+    print(f"matmul GFLOP/s at the trainer's shapes: fp32 best {rates['fp32']['best']:.0f}, bf16 best "
+          + (f"{bf16_best:.0f}" if bf16_best else "- (no native bf16 on this CPU)"))
     with tempfile.TemporaryDirectory() as tmp:
         worlds = [args.data]
         if not args.skip_2048:
@@ -151,10 +166,11 @@ def main() -> None:
                 for stage in ("supervised", "rl", "greedy_eval"):
                     r = run[stage]
                     r["fraction_of_fp32_matmul"] = r["achieved_gflops"] / rates["fp32"]["best"]
-                    r["fraction_of_bf16_matmul"] = r["achieved_gflops"] / rates["bf16"]["best"]
+                    r["fraction_of_bf16_matmul"] = r["achieved_gflops"] / bf16_best if bf16_best else None
                     print(f"D={run['feature_dim']} {precision} {stage}: {r['episodes_per_s']:.1f} episodes/s, "
-                          f"{r['achieved_gflops']:.0f} GFLOP/s = {100 * r['fraction_of_fp32_matmul']:.0f}% of fp32 / "
-                          f"{100 * r['fraction_of_bf16_matmul']:.0f}% of bf16 matmul")
+                          f"{r['achieved_gflops']:.0f} GFLOP/s = {100 * r['fraction_of_fp32_matmul']:.0f}% of fp32"
+                          + (f" / {100 * r['fraction_of_bf16_matmul']:.0f}% of bf16" if bf16_best else "")
+                          + " matmul", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
     print(f"wrote {args.out}")
