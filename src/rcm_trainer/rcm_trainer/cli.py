@@ -55,7 +55,9 @@ def _parser() -> argparse.ArgumentParser:
 
     p = add("pipeline", "all stages for each seed, then tables, findings and plots")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--results", type=Path, default=Path("results"))
+    p.add_argument("--results", type=Path, default=Path("results"),
+                   help="tables, plots, and each finished seed's summary (seed<N>/summary.json, taken from "
+                        "here when --out has none); notes.md here heads tables.md")
     p = add("critic", "pre-train the matching critic")
     p.add_argument("--save", type=Path, required=True)
     p = add("supervised", "supervised warm start")
