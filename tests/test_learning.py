@@ -953,6 +953,11 @@ def test_sil_selection_compares_the_critics_pick_with_greedy(tiny_world: Path, t
     assert sel["sr_greedy"] == pytest.approx(summary["success"])  # the policy's own greedy walk
     assert sel["episodes"] == len(ctx.dataset.splits["val_unseen"])
     assert sel["sr_oracle"] >= max(sel["sr_critic_pick"], sel["sr_sample"])  # any of the samples succeeds
+    houses = sel["by_house"]  # per house, weighted by its episodes, the split's figures again
+    assert set(houses) == {e.scan for e in ctx.dataset.splits["val_unseen"]}
+    assert sum(h["episodes"] for h in houses.values()) == sel["episodes"]
+    for key in ("sr_greedy", "sr_critic_pick", "sr_sample", "sr_oracle"):
+        assert sum(h[key] * h["episodes"] for h in houses.values()) / sel["episodes"] == pytest.approx(sel[key]), key
     assert 0.0 <= sel["sr_critic_pick"] <= 1.0 and 0.0 <= sel["sr_sample"] <= 1.0
     mixed = sel["sr_pick_by_speaker_weight"]
     assert mixed["1.0"] == pytest.approx(sel["sr_critic_pick"])  # lambda 1 is the critic alone: SIL's pick

@@ -215,6 +215,9 @@ def _run(args: argparse.Namespace, cfg) -> int:
               f"any of them {100 * sil['sr_oracle']:.1f} %; within-instruction AUC {sil['auc_within']:.3f}")
         mixed = ", ".join(f"{w} {100 * sr:.1f} %" for w, sr in sil["sr_pick_by_speaker_weight"].items())
         print(f"{args.split}: SR of the sample kept by lambda log p_critic + (1 - lambda) log pi, by lambda: {mixed}")
+        houses = "; ".join(f"{scan} {100 * h['sr_greedy']:.1f} / {100 * h['sr_critic_pick']:.1f}"
+                           for scan, h in sil["by_house"].items())
+        print(f"{args.split}: per house, SR greedy / SIL's pick: {houses}")
         grounding = grounding_gain(ctx, critic, args.split)
         words = ", ".join(f"{w} {g:+.2f}" for w, g in grounding["largest"])
         least = ", ".join(f"{w} {g:+.2f}" for w, g in grounding["smallest"])

@@ -42,6 +42,7 @@ import numpy as np
 import torch
 from rcm_core.conventions import EVAL_CHUNK, NUM_VIEWS, SUCCESS_DISTANCE
 from rcm_core.critic import MatchingCritic, length_normalised, require_kind
+from rcm_core.metrics import evaluate, parse_results
 from rcm_core.model import Navigator
 
 from .context import Context
@@ -246,8 +247,13 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
     """SR on `split` of the greedy trajectory, of one sampled trajectory, of the sample with the best
     R_intr (SIL's pick), of the sample kept at each lambda in `speaker_weights`, and of the best sample
     (an oracle: any of them succeeds); and the mean over instructions with both outcomes among their
-    samples of the within-instruction ROC AUC of R_intr. Samples are drawn at `temperature`."""
-    greedy, _ = ctx.evaluate_navigator(navigator, split)
+    samples of the within-instruction ROC AUC of R_intr. Samples are drawn at `temperature`. `by_house`
+    gives greedy SR, the pick's, one sample's and the oracle's per house: whether a pick helps differs
+    from house to house more than between splits (`docs/experiments.md`, "Why SIL (unseen) gains more
+    on test than on val_unseen")."""
+    greedy, results = ctx.evaluate_navigator(navigator, split)
+    _, scored = evaluate(parse_results(None, results), ctx.dataset, split)
+    greedy_ok = {s.instr_id: bool(s.success) for s in scored}
     episodes = ctx.dataset.splits[split]
     was = navigator.training
     navigator.eval()  # as SIL explores: sampling from the policy itself, without dropout
@@ -268,8 +274,16 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
     ok, score = np.concatenate(ok).reshape(-1, samples), np.concatenate(score).reshape(-1, samples)
     pick = ok[np.arange(len(ok)), score.argmax(1)]
     mixed = [roc_auc(score[i], ok[i]) for i in range(len(ok)) if 0 < ok[i].sum() < samples]
+    by_house: dict[str, dict] = {}
+    for scan in sorted({e.scan for e in episodes}):
+        idx = [i for i, e in enumerate(episodes) if e.scan == scan]
+        by_house[scan] = {"episodes": len(idx),
+                          "sr_greedy": float(np.mean([greedy_ok[episodes[i].instr_id] for i in idx])),
+                          "sr_critic_pick": float(pick[idx].mean()), "sr_sample": float(ok[idx].mean()),
+                          "sr_oracle": float(ok[idx].any(1).mean())}
     return {"split": split, "episodes": len(ok), "samples": samples, "temperature": temperature,
             "sr_greedy": float(greedy["success"]),
             "sr_sample": float(ok.mean()), "sr_critic_pick": float(pick.mean()), "sr_oracle": float(ok.any(1).mean()),
             "sr_pick_by_speaker_weight": {str(w): float(np.concatenate(v).mean()) for w, v in kept.items()},
-            "instructions_with_both": len(mixed), "auc_within": float(np.mean(mixed)) if mixed else float("nan")}
+            "instructions_with_both": len(mixed), "auc_within": float(np.mean(mixed)) if mixed else float("nan"),
+            "by_house": by_house}
