@@ -622,6 +622,14 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     again = json.loads((tmp_path / "results" / "tables.json").read_text())
     assert again["aggregate"] == committed["aggregate"] and again["per_seed"] == committed["per_seed"]
     assert not list((tmp_path / "fresh_runs").glob("seed*/*.pt"))  # nothing was trained again
+    # a kept seed of another configuration is not taken for this one: it is trained, and kept anew
+    other = [*argv[:argv.index("--seeds")], "--seeds", "0", "--results", str(tmp_path / "results"), *sets,
+             "--set=rl.iterations=3"]
+    other[other.index("--out") + 1] = str(tmp_path / "other_runs")
+    assert main(other) == 0
+    assert (tmp_path / "other_runs" / "seed0" / "rl_rcm.pt").exists()
+    retrained = json.loads((tmp_path / "results" / "seed0" / "summary.json").read_text())
+    assert retrained["config"]["rl"]["iterations"] == 3 and kept["config"]["rl"]["iterations"] == 2
 
 
 def test_a_critic_checkpoint_without_its_figures_gets_them_from_its_stage_log(tmp_path: Path) -> None:

@@ -57,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--results", type=Path, default=Path("results"),
                    help="tables, plots, and each finished seed's summary (seed<N>/summary.json, taken from "
-                        "here when --out has none); notes.md here heads tables.md")
+                        "here when --out has none and the configuration is the same); notes.md here heads tables.md")
     p = add("critic", "pre-train the matching critic")
     p.add_argument("--save", type=Path, required=True)
     p = add("supervised", "supervised warm start")
@@ -272,7 +272,7 @@ def export(path: Path, kind: str, out: Path) -> int:
 
 
 def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") -> int:
-    from .pipeline import run_seed, selected_iterations
+    from .pipeline import run_seed, selected_iterations, trained_config
     from .report import write_tables
 
     t0 = time.perf_counter()
@@ -280,7 +280,7 @@ def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") 
     done = []
     for seed in seeds:
         run, kept = base / f"seed{seed}", results_dir / f"seed{seed}"
-        _take_kept_seed(run, kept)
+        _take_kept_seed(run, kept, trained_config(cfg))
         summary = run_seed(cfg, seed, base)
         # the early-stopping choices come from the stage logs; a seed taken from its kept summary has
         # no logs here, so it keeps the choices recorded with it
@@ -312,21 +312,28 @@ def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") 
 # what a finished seed leaves in the results directory (committed), so that seeds run in separate
 # sittings, on fresh checkouts without the run directory, are aggregated without training them again
 KEPT_FILES = ("summary.json", "critic_check_val_unseen.json")
-
-
-def _take_kept_seed(run: Path, kept: Path) -> None:
-    """A seed whose run directory has no summary but whose results directory keeps one is finished:
-    copy its kept files into the run directory, where `run_seed` takes it from its summary."""
+def _take_kept_seed(run: Path, kept: Path, config: dict) -> None:
+    """A seed whose run directory has no summary but whose results directory keeps one trained with
+    this configuration is finished: copy its kept files into the run directory, where `run_seed` takes
+    it from its summary. Kept with another configuration, or with none recorded, it is trained again."""
     if (run / "summary.json").exists() or not (kept / "summary.json").exists() or kept.resolve() == run.resolve():
+        return
+    label = f"[seed {run.name.removeprefix('seed')}]"
+    recorded = json.loads((kept / "summary.json").read_text()).get("config")
+    if recorded != config:
+        why = "records no configuration" if recorded is None else "was trained with another configuration"
+        print(f"{label} {kept / 'summary.json'} {why}: the seed is trained (delete that file to silence this)")
         return
     run.mkdir(parents=True, exist_ok=True)
     for name in KEPT_FILES:
         if (kept / name).exists() and not (run / name).exists():
             shutil.copyfile(kept / name, run / name)
-    print(f"[seed {run.name.removeprefix('seed')}] kept in {kept}: taken from its summary.json")
+    print(f"{label} kept in {kept} with this configuration: taken from its summary.json")
 
 
 def _keep_seed(summary: dict, run: Path, kept: Path) -> None:
+    """Keep a finished seed's summary (with the configuration `run_seed` recorded in it, if any) and
+    its critic check in the results directory."""
     if kept.resolve() == run.resolve():  # --results is --out: the run directory keeps it already
         return
     kept.mkdir(parents=True, exist_ok=True)

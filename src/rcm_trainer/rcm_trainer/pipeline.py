@@ -8,7 +8,8 @@ trained row gets the language-use check on val_seen and val_unseen (`language_us
 stage is loaded from its checkpoint when the pipeline is run again (resumable), and a finished seed
 from its `summary.json` (delete that file to evaluate the seed's models again). `rcm_train pipeline`
 keeps each finished seed's summary in the results directory too (`<results>/seed<N>/`, committed), and
-takes a seed from there when its run directory is gone, so seeds run in separate sittings aggregate.
+takes a seed from there when its run directory is gone and the summary records the same configuration
+(`trained_config`), so seeds run in separate sittings aggregate.
 """
 
 from __future__ import annotations
@@ -45,6 +46,17 @@ COMPARISON_ROWS = ("Random", "seq2seq", "Speaker-Follower", "+ beam search", "RC
 
 def _resumed(result: FitResult) -> float:
     return result.resumed_seconds
+
+
+# the machine's and the paths' settings, which do not change what a seed trains
+MACHINE_KEYS = ("data", "out", "seed", "device", "threads", "precision", "progress")
+
+
+def trained_config(cfg: TrainConfig) -> dict:
+    """The configuration a seed is trained with, as its summary records it: all but MACHINE_KEYS."""
+    out = cfg.to_dict()
+    out["common"] = {k: v for k, v in out["common"].items() if k not in MACHINE_KEYS}
+    return out
 
 
 def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=print) -> dict:
@@ -170,7 +182,8 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
     beam_results = timed("beam search test", lambda: beam_search(ctx, sl_s2s_aug, critic, ctx.dataset.splits["test"]))
     rows["+ beam search"] = {"test": evaluate(parse_results(None, beam_results), ctx.dataset, "test")[0]}
     (ctx.out / "beam_test_results.json").write_text(json.dumps(beam_results))
-    out = {"seed": seed, "rows": rows, "language": language, "timings": timings, "stages": _jsonable(info)}
+    out = {"seed": seed, "rows": rows, "language": language, "timings": timings, "stages": _jsonable(info),
+           "config": trained_config(cfg)}
     (ctx.out / "summary.json").write_text(json.dumps(out, indent=1))
     return out
 
