@@ -37,12 +37,12 @@ SHIPPED = Path(__file__).resolve().parents[1] / "src/rcm_navigator_node/rcm_navi
 SHAPES = ((2304, 640, 256), (4096, 512, 512), (1024, 1280, 2048), (2048, 2048, 2048))
 
 
-def matmul_rates(repeats: int = 20) -> dict:
-    """GFLOP/s of fp32 matmuls at SHAPES (median of `repeats`), and of bf16 ones where the CPU runs bf16
-    natively: elsewhere torch emulates them on one thread (minutes per shape), and the trainer's
+def matmul_rates(bf16: bool, repeats: int = 20) -> dict:
+    """GFLOP/s of fp32 matmuls at SHAPES (median of `repeats`), and of bf16 ones where `bf16` (the CPU
+    runs bf16 natively): elsewhere torch emulates them on one thread (minutes per shape), and the trainer's
     `precision: auto` runs fp32 there anyway."""
     out = {}
-    for dtype in (torch.float32, torch.bfloat16) if native_bf16("cpu") else (torch.float32,):
+    for dtype in (torch.float32, torch.bfloat16) if bf16 else (torch.float32,):
         rates = {}
         for m, k, n in SHAPES:
             a, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype)
@@ -141,12 +141,13 @@ def main() -> None:
     ap.add_argument("--precisions", nargs="+", help="default: fp32, and bf16 where the CPU runs it natively")
     ap.add_argument("--skip-2048", action="store_true", help="only the default world's D")
     args = ap.parse_args()
+    native = native_bf16("cpu")
     if not args.precisions:
-        args.precisions = ["fp32", "bf16"] if native_bf16("cpu") else ["fp32"]
+        args.precisions = ["fp32", "bf16"] if native else ["fp32"]
     torch.set_num_threads(2)
-    rates = matmul_rates()
+    rates = matmul_rates(native)
     report = {"machine": platform.processor() or platform.machine(), "cpu": _cpu_model(),
-              "native_bf16": native_bf16("cpu"), "threads": torch.get_num_threads(),
+              "native_bf16": native, "threads": torch.get_num_threads(),
               "torch": torch.__version__, "matmul_gflops": rates, "runs": []}
     bf16_best = rates["bf16"]["best"] if "bf16" in rates else None
     print(f"matmul GFLOP/s at the trainer's shapes: fp32 best {rates['fp32']['best']:.0f}, bf16 best "

@@ -610,8 +610,8 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     assert (tmp_path / "res_c" / "tables.md").exists() and not list((tmp_path / "res_c").glob("*.png"))
     # a fresh checkout: no run directory at all, the seeds' summaries kept in the results directory
     for seed in (0, 1):
-        kept = json.loads((tmp_path / "results" / f"seed{seed}" / "summary.json").read_text())
-        assert kept["seed"] == seed and kept["selected"], seed  # with its early-stopping choices
+        kept_summary = json.loads((tmp_path / "results" / f"seed{seed}" / "summary.json").read_text())
+        assert kept_summary["seed"] == seed and kept_summary["selected"], seed  # with its early-stopping choices
     argv[argv.index("--out") + 1] = str(tmp_path / "fresh_runs")
     argv[argv.index("--results") + 1] = str(tmp_path / "results")
     committed = json.loads((tmp_path / "results" / "tables.json").read_text())
@@ -629,7 +629,7 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     assert main(other) == 0
     assert (tmp_path / "other_runs" / "seed0" / "rl_rcm.pt").exists()
     retrained = json.loads((tmp_path / "results" / "seed0" / "summary.json").read_text())
-    assert retrained["config"]["rl"]["iterations"] == 3 and kept["config"]["rl"]["iterations"] == 2
+    assert retrained["config"]["rl"]["iterations"] == 3 and kept_summary["config"]["rl"]["iterations"] == 2
 
 
 def test_a_critic_checkpoint_without_its_figures_gets_them_from_its_stage_log(tmp_path: Path) -> None:

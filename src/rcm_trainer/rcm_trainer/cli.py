@@ -277,10 +277,10 @@ def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") 
 
     t0 = time.perf_counter()
     base = Path(cfg.common.out)
-    done = []
+    config, done = trained_config(cfg), []
     for seed in seeds:
         run, kept = base / f"seed{seed}", results_dir / f"seed{seed}"
-        _take_kept_seed(run, kept, trained_config(cfg))
+        _take_kept_seed(run, kept, config)
         summary = run_seed(cfg, seed, base)
         # the early-stopping choices come from the stage logs; a seed taken from its kept summary has
         # no logs here, so it keeps the choices recorded with it
@@ -312,6 +312,8 @@ def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") 
 # what a finished seed leaves in the results directory (committed), so that seeds run in separate
 # sittings, on fresh checkouts without the run directory, are aggregated without training them again
 KEPT_FILES = ("summary.json", "critic_check_val_unseen.json")
+
+
 def _take_kept_seed(run: Path, kept: Path, config: dict) -> None:
     """A seed whose run directory has no summary but whose results directory keeps one trained with
     this configuration is finished: copy its kept files into the run directory, where `run_seed` takes
@@ -337,9 +339,10 @@ def _keep_seed(summary: dict, run: Path, kept: Path) -> None:
     if kept.resolve() == run.resolve():  # --results is --out: the run directory keeps it already
         return
     kept.mkdir(parents=True, exist_ok=True)
-    (kept / "summary.json").write_text(json.dumps(summary, indent=1))
-    if (run / "critic_check_val_unseen.json").exists():
-        shutil.copyfile(run / "critic_check_val_unseen.json", kept / "critic_check_val_unseen.json")
+    (kept / "summary.json").write_text(json.dumps(summary, indent=1))  # with the choices added here
+    for name in KEPT_FILES[1:]:
+        if (run / name).exists():
+            shutil.copyfile(run / name, kept / name)
 
 
 def _has_models(run: Path) -> bool:

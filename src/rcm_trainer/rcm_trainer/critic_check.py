@@ -251,10 +251,10 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
     gives greedy SR, the pick's, one sample's and the oracle's per house: whether a pick helps differs
     from house to house more than between splits (`docs/experiments.md`, "Why SIL (unseen) gains more
     on test than on val_unseen")."""
-    greedy, results = ctx.evaluate_navigator(navigator, split)
-    _, scored = evaluate(parse_results(None, results), ctx.dataset, split)
-    greedy_ok = {s.instr_id: bool(s.success) for s in scored}
     episodes = ctx.dataset.splits[split]
+    _, results = ctx.evaluate_navigator(navigator, split, episodes=episodes)  # results only: scored once here
+    greedy, scored = evaluate(parse_results(None, results), ctx.dataset, split)
+    greedy_ok = {s.instr_id: bool(s.success) for s in scored}
     was = navigator.training
     navigator.eval()  # as SIL explores: sampling from the policy itself, without dropout
     gen = torch.Generator().manual_seed(seed)
