@@ -580,6 +580,14 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     before = tables["per_seed"][0]["timings"]
     critic_before = tables["per_seed"][0]["stages"]["critic"]
     (tmp_path / "runs" / "seed0" / "summary.json").unlink()
+    # `rcm_train progress` names the stages as the pipeline trains them: each one's checkpoint is there
+    from rcm_trainer.progress import PIPELINE_STAGES
+    assert all((tmp_path / "runs" / "seed0" / f"{stage}.pt").exists() for stage, _ in PIPELINE_STAGES)
+    assert main(["progress", "--out", str(tmp_path / "runs"), "--json", str(tmp_path / "progress.json"), *sets]) == 0
+    seed0, seed1 = json.loads((tmp_path / "progress.json").read_text())
+    assert seed1["finished"] and not seed0["finished"] and seed0["seconds_left_at_most"] == 0
+    assert [p["name"] for p in seed0["phases"]] == [stage for stage, _ in PIPELINE_STAGES]
+    assert all(p["done"] and p["iteration"] == 2 for p in seed0["phases"]), seed0["phases"]
     main(argv)
     resumed = json.loads((tmp_path / "runs" / "seed0" / "summary.json").read_text())
     again = resumed["timings"]

@@ -9,6 +9,7 @@
     rcm_train language --checkpoint runs/x/rl.pt [--splits val_seen val_unseen]   # does it read the words?
     rcm_train reading --checkpoint runs/x/sl.pt [--split train]        # at which steps does it read?
     rcm_train critic-check --checkpoint runs/x/sl.pt --critic C [--plot roc.png]  # does the critic tell?
+    rcm_train progress --out runs/v12 --schedule long      # where a resumable pipeline run stands
 
 Options shared by all: --schedule quick (a 10-minute smoke run) or long (pipeline v12's), --config YAML,
 --set stage.key=value (repeatable), --data, --out, --seed, --device. Under `torchrun --nproc_per_node N`
@@ -94,6 +95,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", type=Path, help="write the ROC curve here (PNG)")
     p.add_argument("--prior", type=Path, help="an instruction prior (a speaker trained with critic.blind=true): "
                                               "also the AUC of log p(X | tau) - log p(X) per word")
+    p = add("progress", "per seed and stage of a pipeline's --out: iterations done, left at most, seconds per "
+                        "iteration (give the run's --schedule and --set)")
+    p.add_argument("--json", type=Path, help="also write the report here")
     p = sub.add_parser("export", help="store a checkpoint with float16 weights (what the nodes ship)")
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--kind", choices=("navigator", "critic"), required=True)
@@ -143,6 +147,13 @@ def _run(args: argparse.Namespace, cfg) -> int:
 
     if args.command == "pipeline":
         return run_pipeline(cfg, args.seeds, args.results, argv_text=args.argv_text)
+    if args.command == "progress":
+        from .progress import format_progress, run_progress
+        report = run_progress(cfg, Path(cfg.common.out))
+        print(format_progress(report))
+        if args.json:
+            args.json.write_text(json.dumps(report, indent=1))
+        return 0
     ctx = Context.create(cfg)
     check_splits(args, cfg, list(ctx.dataset.splits))
     if args.command == "critic":
@@ -317,11 +328,24 @@ KEPT_FILES = ("summary.json", "critic_check_val_unseen.json")
 def _take_kept_seed(run: Path, kept: Path, config: dict) -> None:
     """A seed whose run directory has no summary but whose results directory keeps one trained with
     this configuration is finished: copy its kept files into the run directory, where `run_seed` takes
-    it from its summary. Kept with another configuration, or with none recorded, it is trained again."""
-    if (run / "summary.json").exists() or not (kept / "summary.json").exists() or kept.resolve() == run.resolve():
+    it from its summary. Kept with another configuration, or with none recorded, it is trained again.
+    A run directory's summary from before configurations were recorded, with the kept one's rows, is
+    the same training: the kept files replace it, so that the keeping after the seed does not drop the
+    configuration and the early-stopping choices the kept summary records."""
+    if not (kept / "summary.json").exists() or kept.resolve() == run.resolve():
         return
     label = f"[seed {run.name.removeprefix('seed')}]"
-    recorded = json.loads((kept / "summary.json").read_text()).get("config")
+    kept_summary = json.loads((kept / "summary.json").read_text())
+    recorded = kept_summary.get("config")
+    if (run / "summary.json").exists():
+        ours = json.loads((run / "summary.json").read_text())
+        if "config" not in ours and recorded == config and ours.get("rows") == kept_summary.get("rows"):
+            for name in KEPT_FILES:
+                if (kept / name).exists():
+                    shutil.copyfile(kept / name, run / name)
+            print(f"{label} {run / 'summary.json'} records no configuration; {kept / 'summary.json'} has its rows "
+                  f"and this configuration: taken from there")
+        return
     if recorded != config:
         why = "records no configuration" if recorded is None else "was trained with another configuration"
         print(f"{label} {kept / 'summary.json'} {why}: the seed is trained (delete that file to silence this)")

@@ -1,0 +1,63 @@
+"""Seeds kept under results/ against stale summaries in a run directory: nothing recorded is lost.
+
+Uses pipeline v12's committed seed summaries (results/v12/seed*/), so no stage is trained."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from rcm_trainer.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+KEPT = REPO / "results" / "v12"
+
+
+def _copy_kept(dst: Path, seeds: tuple[int, ...] = (0, 1)) -> None:
+    for s in seeds:
+        shutil.copytree(KEPT / f"seed{s}", dst / f"seed{s}")
+
+
+@pytest.mark.skipif(not (KEPT / "seed0" / "summary.json").exists(), reason="results/v12 is not in this tree")
+def test_a_stale_run_summary_does_not_drop_the_kept_configuration(tmp_path: Path, capsys) -> None:
+    runs, res = tmp_path / "runs", tmp_path / "res"
+    _copy_kept(res)
+    _copy_kept(runs)
+    # seed 0's run directory holds a copy from before configurations and choices were recorded
+    stale = json.loads((runs / "seed0" / "summary.json").read_text())
+    kept0 = json.loads((res / "seed0" / "summary.json").read_text())
+    assert kept0["config"] and kept0["selected"]
+    del stale["config"], stale["selected"]
+    (runs / "seed0" / "summary.json").write_text(json.dumps(stale))
+    argv = ["pipeline", "--schedule", "long", "--data", str(tmp_path / "no_world"), "--out", str(runs),
+            "--seeds", "0", "1", "--results", str(res), "--set", "common.progress=false"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "records no configuration" in out and "taken from there" in out
+    for s in (0, 1):  # the kept summaries keep what they recorded, the run directory has it back
+        again = json.loads((res / f"seed{s}" / "summary.json").read_text())
+        original = json.loads((KEPT / f"seed{s}" / "summary.json").read_text())
+        assert again["config"] == original["config"] and again["selected"] == original["selected"], s
+    assert json.loads((runs / "seed0" / "summary.json").read_text())["config"] == kept0["config"]
+    tables = json.loads((res / "tables.json").read_text())
+    assert [p["selected"] for p in tables["per_seed"]] == [kept0["selected"], original["selected"]]
+
+
+@pytest.mark.skipif(not (KEPT / "seed0" / "summary.json").exists(), reason="results/v12 is not in this tree")
+def test_a_run_summary_with_other_rows_is_not_replaced(tmp_path: Path) -> None:
+    from rcm_trainer.cli import _take_kept_seed
+    from rcm_trainer.pipeline import trained_config
+
+    from rcm_trainer.config import load_config
+
+    runs, res = tmp_path / "runs", tmp_path / "res"
+    _copy_kept(res, (0,))
+    _copy_kept(runs, (0,))
+    other = json.loads((runs / "seed0" / "summary.json").read_text())
+    del other["config"]
+    other["rows"]["RCM"]["val_unseen"]["success"] = 0.0  # another training than the kept one
+    (runs / "seed0" / "summary.json").write_text(json.dumps(other))
+    _take_kept_seed(runs / "seed0", res / "seed0", trained_config(load_config(schedule="long")))
+    assert "config" not in json.loads((runs / "seed0" / "summary.json").read_text())
