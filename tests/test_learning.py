@@ -537,7 +537,8 @@ def test_gap_finding_needs_a_gap_to_shrink() -> None:
     assert not no_gap["holds"] and "no seen/unseen gap" in no_gap["measured"]
 
 
-def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path: Path) -> None:
+def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture) -> None:
     """`rcm_train pipeline` on the tiny world with a few iterations per stage: both tables with every row,
     the findings, the plots; run again, each seed is taken from its summary and the tables are identical."""
     from conftest import SMALL_MODEL
@@ -583,11 +584,13 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     # `rcm_train progress` names the stages as the pipeline trains them: each one's checkpoint is there
     from rcm_trainer.progress import PIPELINE_STAGES
     assert all((tmp_path / "runs" / "seed0" / f"{stage}.pt").exists() for stage, _ in PIPELINE_STAGES)
+    capsys.readouterr()
     assert main(["progress", "--out", str(tmp_path / "runs"), "--json", str(tmp_path / "progress.json"), *sets]) == 0
     seed0, seed1 = json.loads((tmp_path / "progress.json").read_text())
     assert seed1["finished"] and not seed0["finished"] and seed0["seconds_left_at_most"] == 0
     assert [p["name"] for p in seed0["phases"]] == [stage for stage, _ in PIPELINE_STAGES]
     assert all(p["done"] and p["iteration"] == 2 for p in seed0["phases"]), seed0["phases"]
+    assert "seed0: every stage trained" in capsys.readouterr().out
     main(argv)
     resumed = json.loads((tmp_path / "runs" / "seed0" / "summary.json").read_text())
     again = resumed["timings"]

@@ -21,7 +21,8 @@ def _copy_kept(dst: Path, seeds: tuple[int, ...] = (0, 1)) -> None:
 
 
 @pytest.mark.skipif(not (KEPT / "seed0" / "summary.json").exists(), reason="results/v12 is not in this tree")
-def test_a_stale_run_summary_does_not_drop_the_kept_configuration(tmp_path: Path, capsys) -> None:
+def test_a_stale_run_summary_does_not_drop_the_kept_configuration(tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture) -> None:
     runs, res = tmp_path / "runs", tmp_path / "res"
     _copy_kept(res)
     _copy_kept(runs)

@@ -60,11 +60,17 @@ def test_progress_early_stopped_and_fixed_length_stages(tmp_path: Path) -> None:
     run.mkdir()
     # rl_rcm's evaluations never beat iteration 10: two without a gain stop it at 30, before its cap
     _log(run / "rl_rcm.log.jsonl", [(i, float(i), {10: 0.5, 20: 0.4, 30: 0.45}.get(i)) for i in range(1, 31)])
+    # rl_seq2seq's never beat its warm start, evaluated at iteration 0 (a record without a loss)
+    with (run / "rl_seq2seq.log.jsonl").open("w") as f:
+        f.write(json.dumps({"time": 0.0, "stage": "rl_seq2seq", "iteration": 0, "val_spl": 0.6}) + "\n")
+    _log(run / "rl_seq2seq.log.jsonl", [(i, float(i), {10: 0.5, 20: 0.55}.get(i)) for i in range(1, 21)])
     # SIL (unseen) has no validation score: it runs its iterations, per round
     _log(run / "sil_unseen_val.log.jsonl", [(i, float(i), None) for i in range(1, 6)])
     _log(run / "sil_unseen_val_round2.log.jsonl", [(i, float(i), None) for i in range(1, 3)])
     phases = {p["name"]: p for p in seed_progress(cfg, run)["phases"]}
     assert phases["rl_rcm"]["done"] and phases["rl_rcm"]["best_iteration"] == 10
+    assert phases["rl_seq2seq"]["done"] and phases["rl_seq2seq"]["iteration"] == 20
+    assert (phases["rl_seq2seq"]["best"], phases["rl_seq2seq"]["best_iteration"]) == (0.6, 0)
     assert phases["sil_unseen_val"]["done"] and not phases["sil_unseen_val"]["scored"]
     assert phases["sil_unseen_val_round2"]["left_at_least"] == phases["sil_unseen_val_round2"]["left_at_most"] == 3
     assert "sil_train_round2" in phases and phases["sil_train"]["scored"]

@@ -66,7 +66,8 @@ def stage_phases(cfg: TrainConfig, stage: str, section: str) -> list[Phase]:
 
 
 def read_fit_log(path: Path) -> list[dict]:
-    """The fit records of a stage log (those with an iteration and a loss), in file order."""
+    """The fit records of a stage log, in file order: its iterations, and the evaluation of the start
+    (iteration 0, no loss), which competes for the best."""
     if not path.exists():
         return []
     out = []
@@ -78,7 +79,8 @@ def read_fit_log(path: Path) -> list[dict]:
             if n == len(lines):
                 continue  # the last line, cut when the run was killed
             raise ValueError(f"{path}:{n}: not a JSON record") from None
-        if isinstance(rec, dict) and "loss" in rec and isinstance(rec.get("iteration"), int):
+        if isinstance(rec, dict) and isinstance(rec.get("iteration"), int) and (
+                "loss" in rec or any(k.startswith("val_") for k in rec)):
             out.append(rec)
     return out
 
@@ -166,8 +168,11 @@ def format_progress(report: list[dict]) -> str:
             lines.append(f"{seed['run']}: finished (summary.json)")
             continue
         span = f"{_minutes(seed['seconds_left_at_least'])} to {_minutes(seed['seconds_left_at_most'])}"
-        lines.append(f"{seed['run']}: training; {span} of training left"
-                     + (f" plus the unmeasured {', '.join(seed['unmeasured'])}" if seed["unmeasured"] else ""))
+        if all(p["done"] for p in seed["phases"]):
+            lines.append(f"{seed['run']}: every stage trained; the evaluations and the summary are left")
+        else:
+            lines.append(f"{seed['run']}: training; {span} of training left"
+                         + (f" plus the unmeasured {', '.join(seed['unmeasured'])}" if seed["unmeasured"] else ""))
         for p in seed["phases"]:
             rate = f"{p['seconds_per_iteration']:.2f} s/it" if p["seconds_per_iteration"] is not None else "-"
             best = f"best {p['best']:.4g} at {p['best_iteration']}" if p["best"] is not None else ""
