@@ -9,15 +9,23 @@ import shutil
 from pathlib import Path
 
 import pytest
-from rcm_trainer.cli import main
+from rcm_trainer.cli import _take_kept_seed, main
+from rcm_trainer.pipeline import trained_config
+
+from rcm_trainer.config import load_config
 
 REPO = Path(__file__).resolve().parents[1]
 KEPT = REPO / "results" / "v12"
 
 
 def _copy_kept(dst: Path, seeds: tuple[int, ...] = (0, 1)) -> None:
+    """v12's kept seeds, recording the configuration `--schedule long` has now (whether v12's own
+    still equals it is the last test's question)."""
+    config = trained_config(load_config(schedule="long"))
     for s in seeds:
         shutil.copytree(KEPT / f"seed{s}", dst / f"seed{s}")
+        summary = json.loads((dst / f"seed{s}" / "summary.json").read_text())
+        (dst / f"seed{s}" / "summary.json").write_text(json.dumps({**summary, "config": config}))
 
 
 @pytest.mark.skipif(not (KEPT / "seed0" / "summary.json").exists(), reason="results/v12 is not in this tree")
@@ -40,15 +48,16 @@ def test_a_stale_run_summary_does_not_drop_the_kept_configuration(tmp_path: Path
     for s in (0, 1):  # the kept summaries keep what they recorded, the run directory has it back
         again = json.loads((res / f"seed{s}" / "summary.json").read_text())
         original = json.loads((KEPT / f"seed{s}" / "summary.json").read_text())
-        assert again["config"] == original["config"] and again["selected"] == original["selected"], s
+        assert again["config"] == trained_config(load_config(schedule="long")), s
+        assert again["selected"] == original["selected"], s
     assert json.loads((runs / "seed0" / "summary.json").read_text())["config"] == kept0["config"]
+    assert "is trained" not in out  # neither seed trains (there is no world to train on)
     tables = json.loads((res / "tables.json").read_text())
     assert [p["selected"] for p in tables["per_seed"]] == [kept0["selected"], original["selected"]]
 
 
 @pytest.mark.skipif(not (KEPT / "seed0" / "summary.json").exists(), reason="results/v12 is not in this tree")
 def test_a_run_summary_with_other_rows_is_not_replaced(tmp_path: Path) -> None:
-    from rcm_trainer.cli import _take_kept_seed
     from rcm_trainer.pipeline import trained_config
 
     from rcm_trainer.config import load_config
@@ -62,3 +71,13 @@ def test_a_run_summary_with_other_rows_is_not_replaced(tmp_path: Path) -> None:
     (runs / "seed0" / "summary.json").write_text(json.dumps(other))
     _take_kept_seed(runs / "seed0", res / "seed0", trained_config(load_config(schedule="long")))
     assert "config" not in json.loads((runs / "seed0" / "summary.json").read_text())
+
+
+@pytest.mark.skipif(not (KEPT / "seed0" / "summary.json").exists(), reason="results/v12 is not in this tree")
+def test_the_kept_v12_seeds_match_the_long_schedule() -> None:
+    """`make results-long` takes v12's finished seeds only while `--schedule long` trains what they
+    record: a configuration key added or changed without a new results directory would make it train
+    them again, hours each."""
+    config = trained_config(load_config(schedule="long"))
+    for summary in sorted(KEPT.glob("seed*/summary.json")):
+        assert json.loads(summary.read_text())["config"] == config, summary
