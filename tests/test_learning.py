@@ -289,6 +289,25 @@ def test_glove_loading_and_errors(tmp_path: Path) -> None:
         load_glove(bad, vocab, 3)
 
 
+def test_a_write_killed_halfway_leaves_the_previous_state_file(tmp_path: Path, monkeypatch) -> None:
+    """Stage state files and checkpoints are written whole or not at all: a sitting that ends while
+    one is being written leaves the one before, which the next sitting resumes from."""
+    from rcm_core.checkpoint import save_atomic
+
+    path = tmp_path / "sl.state.pt"
+    save_atomic({"iteration": 50}, path)
+
+    def killed(obj, f) -> None:
+        Path(f).write_bytes(b"half a file")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(torch, "save", killed)
+    with pytest.raises(KeyboardInterrupt):
+        save_atomic({"iteration": 100}, path)
+    monkeypatch.undo()
+    assert torch.load(path, weights_only=True) == {"iteration": 50}
+
+
 def test_checkpoint_round_trip_and_refusals(tmp_path: Path) -> None:
     vocab = Vocabulary.build(["walk to the sofa"], min_count=1)
     cfg = NavigatorConfig(len(vocab), 4, 8, 16, 16, 8, 8, 8, 8)

@@ -30,9 +30,16 @@ def save_checkpoint(path: Path, kind: str, model: torch.nn.Module, config: Any, 
             "feature_dim": int(config.feature_dim), "state_dict": {k: v.detach().cpu() for k, v in
                                                                    model.state_dict().items()},
             "extra": extra or {}}
+    save_atomic(blob, path)
+
+
+def save_atomic(obj: Any, path: Path) -> None:
+    """torch.save to a temporary file, then rename it: a process killed while writing (a sitting's end)
+    leaves the previous file whole, never a half-written one."""
+    path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(blob, tmp)
-    tmp.replace(path)  # never leave a half-written checkpoint behind
+    torch.save(obj, tmp)
+    tmp.replace(path)
 
 
 def read_checkpoint(path: Path, kind: str, feature_dim: int | None = None,

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
-from rcm_core.checkpoint import load_model, save_checkpoint
+from rcm_core.checkpoint import load_model, save_atomic, save_checkpoint
 from rcm_core.conventions import SPLITS
 from rcm_core.critic import CriticConfig, MatchingCritic, require_kind
 from rcm_core.dataset import Episode, R2RDataset
@@ -254,8 +254,8 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
         score_key: str, higher_is_better: bool = True, clip: float = 40.0, weight_decay: float = 0.0) -> FitResult:
     """Generic loop: Adam steps on `step_loss(it)`, evaluation every `eval_every` iterations with
     early stopping on `score()[score_key]`, best weights restored at the end. The loop state is saved
-    at every evaluation (`<out>/<stage>.state.pt`, with the seconds spent so far) and resumed from
-    when present. With
+    at every evaluation (`<out>/<stage>.state.pt`, with the seconds spent so far; written whole or not
+    at all, so a killed sitting leaves the previous state) and resumed from when present. With
     `common.ema_decay` > 0 the evaluations, the kept best and the returned model use the running
     average of the weights (`WeightAverage`) instead of the last step's."""
     c = ctx.cfg.common
@@ -313,11 +313,11 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
                 bad += 1
             history.append(rec)
             if ctx.is_main:
-                torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "iteration": it + 1,
-                            "best": best, "best_it": best_it, "bad": bad, "history": json.dumps(history),
-                            "best_state": best_state, "torch_rng": torch.get_rng_state(),
-                            "seconds": earlier + time.perf_counter() - t0,
-                            **({"average": average.state()} if average is not None else {})}, state_path)
+                save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "iteration": it + 1,
+                             "best": best, "best_it": best_it, "bad": bad, "history": json.dumps(history),
+                             "best_state": best_state, "torch_rng": torch.get_rng_state(),
+                             "seconds": earlier + time.perf_counter() - t0,
+                             **({"average": average.state()} if average is not None else {})}, state_path)
         ctx.log(stage, rec)
         if bar is not None:
             bar.set_postfix(loss=f"{rec['loss']:.3f}", best=f"{best:.3f}" if math.isfinite(best) else "-")
