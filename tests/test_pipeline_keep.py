@@ -71,6 +71,10 @@ def test_a_run_summary_with_other_rows_is_not_replaced(tmp_path: Path) -> None:
     (runs / "seed0" / "summary.json").write_text(json.dumps(other))
     _take_kept_seed(runs / "seed0", res / "seed0", trained_config(load_config(schedule="long")))
     assert "config" not in json.loads((runs / "seed0" / "summary.json").read_text())
+    # a kept summary that is not JSON is named, not a traceback
+    (res / "seed0" / "summary.json").write_text("{cut")
+    with pytest.raises(ValueError, match=r"seed0/summary.json: not a seed summary"):
+        _take_kept_seed(runs / "seed0", res / "seed0", {})
 
 
 @pytest.mark.skipif(not (KEPT / "seed0" / "summary.json").exists(), reason="results/v12 is not in this tree")

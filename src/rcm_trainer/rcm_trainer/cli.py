@@ -95,8 +95,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", type=Path, help="write the ROC curve here (PNG)")
     p.add_argument("--prior", type=Path, help="an instruction prior (a speaker trained with critic.blind=true): "
                                               "also the AUC of log p(X | tau) - log p(X) per word")
-    p = add("progress", "per seed and stage of a pipeline's --out: iterations done, left at most, seconds per "
-                        "iteration (give the run's --schedule and --set)")
+    p = add("progress", "per seed and stage of a pipeline's --out: iterations done and left (to the cap, to the "
+                        "earliest early stop), seconds per iteration (give the run's --schedule and --set)")
     p.add_argument("--json", type=Path, help="also write the report here")
     p = sub.add_parser("export", help="store a checkpoint with float16 weights (what the nodes ship)")
     p.add_argument("--checkpoint", type=Path, required=True)
@@ -335,10 +335,10 @@ def _take_kept_seed(run: Path, kept: Path, config: dict) -> None:
     if not (kept / "summary.json").exists() or kept.resolve() == run.resolve():
         return
     label = f"[seed {run.name.removeprefix('seed')}]"
-    kept_summary = json.loads((kept / "summary.json").read_text())
+    kept_summary = _read_summary(kept / "summary.json")
     recorded = kept_summary.get("config")
     if (run / "summary.json").exists():
-        ours = json.loads((run / "summary.json").read_text())
+        ours = _read_summary(run / "summary.json")
         if "config" not in ours and recorded == config and ours.get("rows") == kept_summary.get("rows"):
             for name in KEPT_FILES:
                 if (kept / name).exists():
@@ -355,6 +355,16 @@ def _take_kept_seed(run: Path, kept: Path, config: dict) -> None:
         if (kept / name).exists() and not (run / name).exists():
             shutil.copyfile(kept / name, run / name)
     print(f"{label} kept in {kept} with this configuration: taken from its summary.json")
+
+
+def _read_summary(path: Path) -> dict:
+    try:
+        out = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not a seed summary (invalid JSON: {e})") from None
+    if not isinstance(out, dict):
+        raise ValueError(f"{path}: not a seed summary (a JSON object expected)")
+    return out
 
 
 def _keep_seed(summary: dict, run: Path, kept: Path) -> None:
