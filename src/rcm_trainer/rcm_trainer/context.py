@@ -27,6 +27,7 @@ from rcm_core.model import Navigator, NavigatorConfig, autocast, resolve_precisi
 from rcm_core.rollout import NavigatorAgent
 from rcm_core.vocabulary import Vocabulary, load_glove
 
+from . import stage_log
 from .config import TrainConfig
 
 
@@ -77,9 +78,7 @@ class Context:
     def log(self, stage: str, record: dict) -> None:
         if not self.is_main:
             return
-        path = self.log_files.setdefault(stage, self.out / f"{stage}.log.jsonl")
-        with path.open("a") as f:
-            f.write(json.dumps({"time": time.time(), **record}) + "\n")
+        stage_log.append(self.log_files.setdefault(stage, self.out / f"{stage}.log.jsonl"), record)
 
     # ------------------------------------------------------------- models
     @property

@@ -12,7 +12,6 @@ p(X | tau) ** (1 / |X|); only what the speaker is trained to prefer changes.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from rcm_core.env import PanoramicEnv
 from rcm_core.env_dropout import drop_environment
 from rcm_core.rollout import observation_tensors
 
+from . import stage_log
 from .context import Context, batches, fit
 
 
@@ -96,21 +96,14 @@ def critic_info_from_log(path: Path) -> dict | None:
     """What `pretrain_critic` returns about a finished run, read back from its stage log (for a critic
     whose checkpoint predates storing it): the best validation perplexity and the iterations run.
     None when the log is missing or holds no evaluation (e.g. a critic copied in from elsewhere)."""
-    if not path.is_file():
-        return None
     best, last = math.inf, 0
-    with path.open() as f:
-        for line in f:
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # a line cut short by an interrupted run
-            if not isinstance(rec, dict) or rec.get("stage") != "critic":
-                continue
-            last = max(last, int(rec.get("iteration", 0)))
-            ppl = rec.get("val_perplexity")
-            if isinstance(ppl, (int, float)):
-                best = min(best, float(ppl))
+    for rec in stage_log.read(path):
+        if rec.get("stage") != "critic":
+            continue
+        last = max(last, int(rec.get("iteration", 0)))
+        ppl = rec.get("val_perplexity")
+        if isinstance(ppl, (int, float)):
+            best = min(best, float(ppl))
     return {"val_seen_perplexity": best, "iterations": last} if math.isfinite(best) else None
 
 

@@ -25,6 +25,7 @@ import torch
 from rcm_core.metrics import evaluate, parse_results
 from rcm_world.baselines import run_random_walker
 
+from . import stage_log
 from .augment import augmented_episodes
 from .beam_eval import beam_search
 from .config import TrainConfig
@@ -198,14 +199,8 @@ def selected_iterations(run: Path, stages: tuple[str, ...] = FINE_TUNED) -> dict
     validation SPL) and that SPL, next to the SPL of the model the stage started from (iteration 0)."""
     out = {}
     for stage in stages:
-        log = run / f"{stage}.log.jsonl"
-        if not log.exists():
-            continue
-        evals = {}
-        for line in log.read_text().splitlines():
-            rec = json.loads(line)
-            if "val_spl" in rec:
-                evals[int(rec["iteration"])] = float(rec["val_spl"])
+        evals = {int(rec["iteration"]): float(rec["val_spl"])  # a resumed stage's repeat: the last counts
+                 for rec in stage_log.read(run / f"{stage}.log.jsonl") if "val_spl" in rec}
         if evals:
             best = max(sorted(evals), key=lambda i: (evals[i], -i))
             out[stage] = {"iteration": best, "val_spl": evals[best], "start_val_spl": evals.get(0)}

@@ -3,7 +3,6 @@ for successful vs failed episodes (the paper's appendix figure), and top-down ep
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import matplotlib
@@ -14,8 +13,7 @@ import numpy as np  # noqa: E402
 from rcm_core.dataset import Episode, R2RDataset  # noqa: E402
 from rcm_world.drawing import draw_episode  # noqa: E402
 
-STAGE_ORDER = ("critic", "sl_rcm", "sl_seq2seq_aug", "sl_seq2seq", "rl_rcm", "rl_no_intrinsic", "rl_seq2seq",
-               "sil_train", "sil_unseen_val", "sil_unseen_test")
+from . import stage_log  # noqa: E402
 
 
 def critic_roc(check: dict, out: Path) -> Path:
@@ -37,9 +35,8 @@ def critic_roc(check: dict, out: Path) -> Path:
 
 
 def training_curves(run_dir: Path, out: Path) -> Path:
-    logs = {p.name.split(".")[0]: [json.loads(line) for line in p.read_text().splitlines()]
-            for p in sorted(run_dir.glob("*.log.jsonl"))}
-    stages = [s for s in STAGE_ORDER if s in logs and any("loss" in r for r in logs[s])]
+    logs = {p.name.split(".")[0]: stage_log.read(p) for p in sorted(run_dir.glob("*.log.jsonl"))}
+    stages = [s for s, _ in stage_log.PIPELINE_STAGES if s in logs and any("loss" in r for r in logs[s])]
     fig, axes = plt.subplots(2, len(stages), figsize=(3.2 * len(stages), 5.5), squeeze=False)
     for col, s in enumerate(stages):
         recs = [r for r in logs[s] if "loss" in r]

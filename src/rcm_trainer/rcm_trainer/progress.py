@@ -12,16 +12,13 @@ same way (`--schedule`, `--set`).
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from . import stage_log
 from .config import TrainConfig
+from .stage_log import PIPELINE_STAGES
 
-# run_seed's training stages in the order it trains them, with the config section that sizes each
-PIPELINE_STAGES = (("critic", "critic"), ("sl_rcm", "supervised"), ("sl_seq2seq_aug", "supervised"),
-                   ("sl_seq2seq", "supervised"), ("rl_rcm", "rl"), ("rl_no_intrinsic", "rl"), ("rl_seq2seq", "rl"),
-                   ("sil_train", "sil"), ("sil_unseen_val", "sil"), ("sil_unseen_test", "sil"))
 # two records further apart than this are a pause or another sitting, not an iteration's time
 PAUSE_S = 120.0
 # the rate is the mean over this many last iterations: this machine's, as it runs now
@@ -68,21 +65,8 @@ def stage_phases(cfg: TrainConfig, stage: str, section: str) -> list[Phase]:
 def read_fit_log(path: Path) -> list[dict]:
     """The fit records of a stage log, in file order: its iterations, and the evaluation of the start
     (iteration 0, no loss), which competes for the best."""
-    if not path.exists():
-        return []
-    out = []
-    lines = path.read_text().splitlines()
-    for n, line in enumerate(lines, 1):
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            if n == len(lines):
-                continue  # the last line, cut when the run was killed
-            raise ValueError(f"{path}:{n}: not a JSON record") from None
-        if isinstance(rec, dict) and isinstance(rec.get("iteration"), int) and (
-                "loss" in rec or any(k.startswith("val_") for k in rec)):
-            out.append(rec)
-    return out
+    return [rec for rec in stage_log.read(path) if isinstance(rec.get("iteration"), int) and (
+            "loss" in rec or any(k.startswith("val_") for k in rec))]
 
 
 def measure(phase: Phase, records: list[dict], eval_every: int, finished: bool) -> Phase:
