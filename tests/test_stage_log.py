@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+
 from rcm_trainer import stage_log
 
 
