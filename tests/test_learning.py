@@ -601,7 +601,7 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     critic_before = tables["per_seed"][0]["stages"]["critic"]
     (tmp_path / "runs" / "seed0" / "summary.json").unlink()
     # `rcm_train progress` names the stages as the pipeline trains them: each one's checkpoint is there
-    from rcm_trainer.progress import PIPELINE_STAGES
+    from rcm_trainer.stage_log import PIPELINE_STAGES
     assert all((tmp_path / "runs" / "seed0" / f"{stage}.pt").exists() for stage, _ in PIPELINE_STAGES)
     capsys.readouterr()
     assert main(["progress", "--out", str(tmp_path / "runs"), "--json", str(tmp_path / "progress.json"), *sets]) == 0

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 from rcm_trainer.cli import _take_kept_seed, main
-from rcm_trainer.pipeline import trained_config
+from rcm_trainer.pipeline import run_seed, trained_config
 
 from rcm_trainer.config import load_config
 
@@ -26,6 +26,13 @@ def _copy_kept(dst: Path, seeds: tuple[int, ...] = (0, 1)) -> None:
         shutil.copytree(KEPT / f"seed{s}", dst / f"seed{s}")
         summary = json.loads((dst / f"seed{s}" / "summary.json").read_text())
         (dst / f"seed{s}" / "summary.json").write_text(json.dumps({**summary, "config": config}))
+
+
+def test_a_run_folder_summary_that_is_not_json_is_named(tmp_path: Path) -> None:
+    (tmp_path / "seed3").mkdir()
+    (tmp_path / "seed3" / "summary.json").write_text('{"rows": {')  # cut
+    with pytest.raises(ValueError, match=r"seed3/summary.json: not a seed summary"):
+        run_seed(load_config(), 3, tmp_path, log=lambda _: None)
 
 
 @pytest.mark.skipif(not (KEPT / "seed0" / "summary.json").exists(), reason="results/v12 is not in this tree")

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 from rcm_trainer.cli import main
-from rcm_trainer.progress import PIPELINE_STAGES, seed_progress
+from rcm_trainer.progress import seed_progress
+from rcm_trainer.stage_log import PIPELINE_STAGES
 
 from rcm_trainer.config import load_config
 

@@ -332,13 +332,15 @@ def _take_kept_seed(run: Path, kept: Path, config: dict) -> None:
     A run directory's summary from before configurations were recorded, with the kept one's rows, is
     the same training: the kept files replace it, so that the keeping after the seed does not drop the
     configuration and the early-stopping choices the kept summary records."""
+    from .pipeline import read_summary
+
     if not (kept / "summary.json").exists() or kept.resolve() == run.resolve():
         return
     label = f"[seed {run.name.removeprefix('seed')}]"
-    kept_summary = _read_summary(kept / "summary.json")
+    kept_summary = read_summary(kept / "summary.json")
     recorded = kept_summary.get("config")
     if (run / "summary.json").exists():
-        ours = _read_summary(run / "summary.json")
+        ours = read_summary(run / "summary.json")
         if "config" not in ours and recorded == config and ours.get("rows") == kept_summary.get("rows"):
             for name in KEPT_FILES:
                 if (kept / name).exists():
@@ -355,16 +357,6 @@ def _take_kept_seed(run: Path, kept: Path, config: dict) -> None:
         if (kept / name).exists() and not (run / name).exists():
             shutil.copyfile(kept / name, run / name)
     print(f"{label} kept in {kept} with this configuration: taken from its summary.json")
-
-
-def _read_summary(path: Path) -> dict:
-    try:
-        out = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not a seed summary (invalid JSON: {e})") from None
-    if not isinstance(out, dict):
-        raise ValueError(f"{path}: not a seed summary (a JSON object expected)")
-    return out
 
 
 def _keep_seed(summary: dict, run: Path, kept: Path) -> None:

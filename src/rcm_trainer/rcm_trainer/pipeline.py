@@ -60,6 +60,17 @@ def trained_config(cfg: TrainConfig) -> dict:
     return out
 
 
+def read_summary(path: Path) -> dict:
+    """A finished seed's summary.json; ValueError naming the file when it is not one."""
+    try:
+        out = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not a seed summary (invalid JSON: {e})") from None
+    if not isinstance(out, dict):
+        raise ValueError(f"{path}: not a seed summary (a JSON object expected)")
+    return out
+
+
 def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=print) -> dict:
     if cfg.critic.blind:
         raise ValueError("critic.blind=true trains the instruction prior (rcm_train critic); the pipeline's "
@@ -67,7 +78,7 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
     summary = base_out / f"seed{seed}" / "summary.json"
     if summary.exists():
         log(f"[seed {seed}] finished earlier: {summary}")
-        return json.loads(summary.read_text())
+        return read_summary(summary)
     cfg = copy.deepcopy(cfg)
     cfg.common.seed = seed
     cfg.common.out = str(base_out / f"seed{seed}")

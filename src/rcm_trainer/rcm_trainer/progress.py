@@ -17,7 +17,6 @@ from pathlib import Path
 
 from . import stage_log
 from .config import TrainConfig
-from .stage_log import PIPELINE_STAGES
 
 # two records further apart than this are a pause or another sitting, not an iteration's time
 PAUSE_S = 120.0
@@ -104,7 +103,7 @@ def seed_progress(cfg: TrainConfig, run: Path) -> dict:
     if (run / "summary.json").exists():
         return {"run": str(run), "finished": True, "phases": []}
     phases: list[Phase] = []
-    for stage, section in PIPELINE_STAGES:
+    for stage, section in stage_log.PIPELINE_STAGES:
         finished = (run / f"{stage}.pt").exists()
         for phase in stage_phases(cfg, stage, section):
             phases.append(measure(phase, read_fit_log(run / f"{phase.name}.log.jsonl"), cfg.common.eval_every,

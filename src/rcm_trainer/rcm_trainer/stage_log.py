@@ -24,12 +24,11 @@ RECORD_START = '{"time": '  # how every record `append` writes begins
 
 def append(path: Path, record: dict) -> None:
     """Add `record`, stamped with the wall time, as one line; after a cut last line, on a new line."""
-    with path.open("ab") as f:
-        if f.tell() > 0:
-            with path.open("rb") as r:
-                r.seek(-1, 2)
-                if r.read(1) != b"\n":
-                    f.write(b"\n")
+    with path.open("a+b") as f:  # reads from where it seeks, writes at the end whatever the position
+        if f.seek(0, 2) > 0:
+            f.seek(-1, 2)
+            if f.read(1) != b"\n":
+                f.write(b"\n")
         f.write((json.dumps({"time": time.time(), **record}) + "\n").encode())
 
 
