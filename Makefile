@@ -20,6 +20,7 @@ $(VENV)/.deps: requirements.txt
 	$(BIN)/pip install -q -r requirements.txt
 	touch $@
 
+# The shipped checkpoints (*.pt) are among the sources, so a re-export reinstalls them.
 # A regular (not editable) install: editable wheels drop data_files, which carry the ament index
 # marker; tools/ros2_run_shims.py then gives the executables the lib/<pkg>/ layout `ros2 run` needs.
 # The one custom interface (the critic's scoring service), generated and compiled into the venv.
@@ -28,7 +29,7 @@ $(VENV)/.msgs: $(VENV)/.deps $(MSGS)
 	$(BIN)/python tools/build_msgs.py --source src/rcm_msgs --build build/rcm_msgs
 	touch $@
 
-SOURCES := $(shell find src tools -name '*.py' -o -name '*.cfg' -o -name '*.xml' -o -name '*.yaml' -o -path '*/resource/*' | grep -v '/build/')
+SOURCES := $(shell find src tools -name '*.py' -o -name '*.pt' -o -name '*.cfg' -o -name '*.xml' -o -name '*.yaml' -o -path '*/resource/*' | grep -v '/build/')
 $(VENV)/.installed: $(VENV)/.msgs $(SOURCES)
 	$(BIN)/pip install -q --no-deps --no-build-isolation --force-reinstall $(addprefix ./src/,$(PKGS))
 	$(BIN)/python tools/ros2_run_shims.py $(PKGS)

@@ -297,3 +297,28 @@ def test_a_partial_listener_hears_only_its_words() -> None:
     assert _pick(heard & PARTIAL_LISTENERS["turns_only"], partial["turns_only"]).tolist() == [1.0, 0.0]
     assert _pick(heard & PARTIAL_LISTENERS["names_only"], partial["names_only"]).tolist() == [0.0, 1.0]
     assert _pick(heard, paths).tolist() == [0.5, 0.5]  # the whole listener: one word each, a tie
+
+
+def test_the_shipped_checkpoints_read_the_default_world(default_world: tuple[Path, dict]) -> None:
+    """The shipped navigator and critic were trained on the default world: they load as models of this
+    version and hold its training vocabulary and feature size, so a change to the generator's words or
+    features that would make the nodes refuse `make demo`'s data fails here first."""
+    from rcm_core.checkpoint import CheckpointError, load_model
+    from rcm_core.critic import CriticConfig, MatchingCritic
+    from rcm_core.model import Navigator, NavigatorConfig
+    from rcm_core.vocabulary import Vocabulary
+    from rcm_critic_node.scorer import DEFAULT_CHECKPOINT as CRITIC
+    from rcm_navigator_node.decider import DEFAULT_CHECKPOINT as NAVIGATOR
+
+    from rcm_trainer.config import load_config
+
+    texts = [t for r in json.loads((default_world[0] / "R2R_train.json").read_text()) for t in r["instructions"]]
+    vocab = Vocabulary.build(texts, load_config(None, []).common.min_word_count)
+    dim = PRESETS["default"].render.feature_dim
+    for path, kind, factory, config in ((NAVIGATOR, "navigator", Navigator, NavigatorConfig),
+                                        (CRITIC, "critic", MatchingCritic, CriticConfig)):
+        model, words, blob = load_model(path, kind, factory, config, feature_dim=dim, vocab=vocab)
+        assert words.words == vocab.words and blob["feature_dim"] == dim
+        assert sum(p.numel() for p in model.parameters()) > 1_000_000
+    with pytest.raises(CheckpointError, match="vocabulary"):  # the check above can fail
+        load_model(NAVIGATOR, "navigator", Navigator, NavigatorConfig, vocab=Vocabulary(vocab.words[:-1]))
