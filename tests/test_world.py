@@ -309,11 +309,12 @@ def test_the_shipped_checkpoints_read_the_default_world(default_world: tuple[Pat
     from rcm_core.vocabulary import Vocabulary
     from rcm_critic_node.scorer import DEFAULT_CHECKPOINT as CRITIC
     from rcm_navigator_node.decider import DEFAULT_CHECKPOINT as NAVIGATOR
+    from rcm_trainer.context import training_vocabulary
 
     from rcm_trainer.config import load_config
 
-    texts = [t for r in json.loads((default_world[0] / "R2R_train.json").read_text()) for t in r["instructions"]]
-    vocab = Vocabulary.build(texts, load_config(None, []).common.min_word_count)
+    ds = R2RDataset(default_world[0], ("train",), load_features=False)
+    vocab = training_vocabulary(ds, load_config(None, []).common.min_word_count)
     dim = PRESETS["default"].render.feature_dim
     for path, kind, factory, config in ((NAVIGATOR, "navigator", Navigator, NavigatorConfig),
                                         (CRITIC, "critic", MatchingCritic, CriticConfig)):

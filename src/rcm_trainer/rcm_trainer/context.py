@@ -43,6 +43,12 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+def training_vocabulary(ds: R2RDataset, min_count: int) -> Vocabulary:
+    """The vocabulary every model of a dataset reads: the words of its training instructions seen at
+    least `min_count` times (the shipped checkpoints hold the default world's)."""
+    return Vocabulary.build([e.instruction for e in ds.splits["train"]], min_count)
+
+
 @dataclass
 class Context:
     cfg: TrainConfig
@@ -62,7 +68,7 @@ class Context:
         rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
         seed_everything(c.seed)
         ds = dataset or R2RDataset(Path(c.data), SPLITS)
-        vocab = Vocabulary.build([e.instruction for e in ds.splits["train"]], c.min_word_count)
+        vocab = training_vocabulary(ds, c.min_word_count)
         out = Path(c.out)
         out.mkdir(parents=True, exist_ok=True)
         return cls(cfg, ds, PanoramicEnv(ds, c.max_steps), vocab, pick_device(c.device), out, rank, world)
