@@ -425,6 +425,34 @@ def test_stages_train_on_the_tiny_world(tiny_world: Path, tmp_path: Path) -> Non
     assert explored["explored"] == len(ctx.dataset.splits["val_unseen"]) and result.iterations == 3
 
 
+def test_the_rl_command_trains_on_speaker_augmented_paths_only_with_augment(
+        tiny_world: Path, tiny_models: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`rcm_train rl --augment` hands train_rl the paths --critic speaks (as the pipeline's RL stages get
+    them); without the flag RL sees the train split alone."""
+    import rcm_trainer.reinforce as reinforce
+    from rcm_trainer.cli import main
+
+    seen: list[int] = []
+    houses: set[str] = set()
+    real = reinforce.train_rl
+
+    def spy(ctx, model, critic, stage, extra=None):
+        seen.append(len(extra or []))
+        houses.update(e.scan for s in ("train", "val_seen") for e in ctx.dataset.splits[s])
+        assert all(e.instr_id.startswith("aug") and e.instruction and e.scan in houses for e in extra or [])
+        return real(ctx, model, critic, stage, extra)
+
+    monkeypatch.setattr(reinforce, "train_rl", spy)
+    common = ["--data", str(tiny_world), "--set", "common.progress=false", "--set", "rl.iterations=1",
+              "--set", "augment.paths_per_house=2", "--init", str(tiny_models["navigator"]),
+              "--critic", str(tiny_models["critic"])]
+    for flag in ([], ["--augment"]):
+        out = tmp_path / ("aug" if flag else "plain")
+        assert main(["rl", *common, *flag, "--out", str(out), "--save", str(out / "rl.pt")]) == 0
+        assert (out / "rl.pt").exists()
+    assert seen[0] == 0 and 0 < seen[1] <= 2 * len(houses)  # up to augment.paths_per_house per training house
+
+
 def test_near_misses_fail_from_the_same_start_and_train_the_critic(tiny_world: Path, tmp_path: Path) -> None:
     from rcm_core.conventions import SUCCESS_DISTANCE
     from rcm_trainer.context import Context

@@ -2,8 +2,8 @@
 
     rcm_train pipeline --seeds 0 1 2 --results results     # the paper's tables, plots, findings
     rcm_train critic --save runs/x/critic.pt                # stage by stage
-    rcm_train supervised --policy rcm [--critic C --augment] --save runs/x/sl.pt
-    rcm_train rl --init runs/x/sl.pt --critic C --save runs/x/rl.pt [--set rl.intrinsic=false]
+    rcm_train supervised --policy rcm [--critic C] --save runs/x/sl.pt   # --critic: speaker augmentation
+    rcm_train rl --init runs/x/sl.pt --critic C [--augment] --save runs/x/rl.pt [--set rl.intrinsic=false]
     rcm_train sil --init runs/x/rl.pt --critic C --split train --save runs/x/sil.pt
     rcm_train evaluate --checkpoint runs/x/rl.pt --split val_unseen [--mode greedy|sample|beam --critic C]
     rcm_train language --checkpoint runs/x/rl.pt [--splits val_seen val_unseen]   # does it read the words?
@@ -72,6 +72,9 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--save", type=Path, required=True)
         if name == "sil":
             p.add_argument("--split", default="train")
+        else:
+            p.add_argument("--augment", action="store_true",
+                           help="also train on paths spoken by --critic (augment.*), as the pipeline's RL stages do")
     p = add("evaluate", "evaluate a navigator checkpoint")
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--split", default="val_unseen")
@@ -173,7 +176,11 @@ def _run(args: argparse.Namespace, cfg) -> int:
         from .reinforce import train_rl
         model = ctx.load_navigator(args.init)
         critic = ctx.load_critic(args.critic)
-        result = train_rl(ctx, model, critic, "rl")
+        extra = None
+        if args.augment:
+            from .augment import augmented_episodes
+            extra = augmented_episodes(ctx, critic)
+        result = train_rl(ctx, model, critic, "rl", extra)
         ctx.save(args.save, "navigator", model, {"best_spl": result.best_score})
         print(json.dumps({"best_spl": result.best_score, "iterations": result.iterations}))
     elif args.command == "sil":
