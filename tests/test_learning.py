@@ -476,6 +476,37 @@ def test_near_misses_fail_from_the_same_start_and_train_the_critic(tiny_world: P
     assert all(0.0 <= r["val_near_miss_win"] <= 1.0 for r in records if "val_near_miss_win" in r)
 
 
+def test_the_critic_command_fine_tunes_a_speaker_and_keeps_the_best_near_miss_win(
+        tiny_world: Path, tiny_models: dict, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """`rcm_train critic --init C` starts from C's weights (its iteration-0 evaluation is C's own) and,
+    with critic.select=near_miss_win, keeps the evaluation with the highest near-miss win, not the lowest
+    perplexity; an unknown critic.select is refused naming the key."""
+    from rcm_trainer.cli import main
+    from rcm_trainer.context import Context
+    from rcm_trainer.critic_stage import critic_perplexity
+
+    out = tmp_path / "ft"
+    args = ["critic", "--data", str(tiny_world), "--out", str(out), "--init", str(tiny_models["critic"]),
+            "--save", str(out / "critic.pt"), "--set", "common.progress=false", "--set", "common.eval_every=2",
+            "--set", "critic.iterations=4", "--set", "critic.patience=10", "--set", "critic.contrast_weight=1",
+            "--set", "critic.select=near_miss_win", "--set", "common.ema_decay=0"]
+    assert main(args) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    records = [json.loads(line) for line in (out / "critic.log.jsonl").read_text().splitlines()]
+    evals = {r["iteration"]: r for r in records if "val_near_miss_win" in r}
+    assert sorted(evals) == [0, 2, 4]
+    ctx = Context.create(small_config(tiny_world, tmp_path / "check"))
+    start = critic_perplexity(ctx, ctx.load_critic(tiny_models["critic"]), ctx.dataset.splits["val_seen"])
+    assert evals[0]["val_perplexity"] == pytest.approx(start["perplexity"], rel=1e-5)  # C's own weights
+    best = max(evals, key=lambda i: (evals[i]["val_near_miss_win"], -i))
+    assert info["kept_iteration"] == best and info["val_seen_near_miss_win"] == evals[best]["val_near_miss_win"]
+    assert info["val_seen_perplexity"] == evals[best]["val_perplexity"]
+    kept = critic_perplexity(ctx, ctx.load_critic(out / "critic.pt"), ctx.dataset.splits["val_seen"])
+    assert kept["perplexity"] == pytest.approx(evals[best]["val_perplexity"], rel=1e-4)
+    assert main([*args[:-4], "--set", "critic.select=auc"]) == 1
+    assert "critic.select" in capsys.readouterr().err
+
+
 def test_resume_continues_from_the_saved_state(tiny_world: Path, tmp_path: Path) -> None:
     from rcm_trainer.context import Context
     from rcm_trainer.supervised import train_supervised

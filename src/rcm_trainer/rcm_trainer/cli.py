@@ -1,7 +1,7 @@
 """`rcm_train`: the offline trainer's command line.
 
     rcm_train pipeline --seeds 0 1 2 --results results     # the paper's tables, plots, findings
-    rcm_train critic --save runs/x/critic.pt                # stage by stage
+    rcm_train critic --save runs/x/critic.pt [--init C]     # stage by stage; --init: fine-tune a speaker
     rcm_train supervised --policy rcm [--critic C] --save runs/x/sl.pt   # --critic: speaker augmentation
     rcm_train rl --init runs/x/sl.pt --critic C [--augment] --save runs/x/rl.pt [--set rl.intrinsic=false]
     rcm_train sil --init runs/x/rl.pt --critic C --split train --save runs/x/sil.pt
@@ -61,6 +61,8 @@ def _parser() -> argparse.ArgumentParser:
                         "here when --out has none and the configuration is the same); notes.md here heads tables.md")
     p = add("critic", "pre-train the matching critic")
     p.add_argument("--save", type=Path, required=True)
+    p.add_argument("--init", type=Path, help="fine-tune this speaker instead of training one from scratch "
+                                             "(e.g. with --set critic.contrast_weight=1)")
     p = add("supervised", "supervised warm start")
     p.add_argument("--policy", choices=("rcm", "seq2seq"), default="rcm")
     p.add_argument("--critic", type=Path, help="critic checkpoint for speaker augmentation")
@@ -161,7 +163,7 @@ def _run(args: argparse.Namespace, cfg) -> int:
     check_splits(args, cfg, list(ctx.dataset.splits))
     if args.command == "critic":
         from .critic_stage import pretrain_critic
-        critic, info = pretrain_critic(ctx)
+        critic, info = pretrain_critic(ctx, init=ctx.load_critic(args.init) if args.init else None)
         ctx.save(args.save, "critic", critic, info)
         print(json.dumps(info))
     elif args.command == "supervised":

@@ -76,6 +76,10 @@ class CriticStageConfig:
     # > 0: also train the reference path to out-score near-miss paths (critic_stage; a deviation)
     contrast_weight: float = 0.0
     negatives: int = 1  # near-miss paths per instruction when contrast_weight > 0
+    # what early stopping keeps: the lowest val_seen perplexity, or (near_miss_win) the highest share of
+    # val_seen instructions whose reference path out-scores a near miss (for contrast fine-tuning,
+    # which trades perplexity for that preference)
+    select: str = "perplexity"
     weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
     view_context: bool = True  # the speaker's decoder also attends over every view (a deviation)
     dropout: float = K.DROPOUT  # the speaker's own (model.dropout is the navigator's)
@@ -227,6 +231,9 @@ def apply_overrides(cfg: TrainConfig, data: dict | None = None, sets: list[str] 
     return cfg
 
 
+CRITIC_SELECT = ("perplexity", "near_miss_win")  # critic.select: what the critic stage's early stopping keeps
+
+
 # Named schedules: overrides of the defaults above, applied before --config and --set.
 # quick: a smoke run of every stage and table of the pipeline (one seed of the default world within
 # 10 minutes on 2 cores, measured in the README); its figures are not results.
@@ -272,6 +279,8 @@ def check_ranges(cfg: TrainConfig) -> TrainConfig:
                          f"got {cfg.supervised.turn_dropout_end}")
     if not 0.0 <= cfg.supervised.open_step_weight <= 100.0:
         raise ValueError(f"supervised.open_step_weight must be in [0, 100], got {cfg.supervised.open_step_weight}")
+    if cfg.critic.select not in CRITIC_SELECT:
+        raise ValueError(f"critic.select must be one of {', '.join(CRITIC_SELECT)}, got {cfg.critic.select!r}")
     for key in ("critic", "supervised"):
         p = getattr(cfg, key).env_dropout
         if not 0.0 <= p < 1.0:

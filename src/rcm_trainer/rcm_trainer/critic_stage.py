@@ -130,7 +130,9 @@ def critic_perplexity(ctx: Context, critic: MatchingCritic, episodes: list[Episo
 
 def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | None = None
                     ) -> tuple[MatchingCritic, dict]:
-    """Train the critic (from `init` when given: fine-tuning a pre-trained speaker)."""
+    """Train the critic (from `init` when given: fine-tuning a pre-trained speaker, whose own
+    architecture and dropout then hold; the critic stage's lr, schedule and losses apply). Early
+    stopping keeps the best val_seen `critic.select`."""
     cfg = ctx.cfg.critic
     critic = init if init is not None else ctx.new_critic()
     for p in critic.parameters():
@@ -155,11 +157,18 @@ def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | 
         return nll + cfg.contrast_weight * contrast, {"nll": float(nll.detach()), "contrast": float(contrast.detach())}
 
     val = ctx.dataset.splits["val_seen"]
+    by_perplexity = cfg.select == "perplexity"
     result = fit(ctx, stage, critic, cfg.lr, cfg.iterations, cfg.patience, step,
-                 lambda: critic_perplexity(ctx, critic, val), "perplexity", higher_is_better=False,
+                 lambda: critic_perplexity(ctx, critic, val), cfg.select, higher_is_better=not by_perplexity,
                  weight_decay=cfg.weight_decay)
     for p in critic.parameters():
         p.requires_grad_(False)  # frozen from here on
     critic.eval()
-    return critic, {"val_seen_perplexity": result.best_score, "iterations": result.iterations,
-                    "seconds": result.seconds, "resumed_seconds": result.resumed_seconds}
+    kept = next((r for r in result.history if r.get("iteration") == result.best_iteration and "val_perplexity" in r),
+                {})
+    info = {"val_seen_perplexity": kept.get("val_perplexity", result.best_score) if not by_perplexity
+            else result.best_score, "iterations": result.iterations, "seconds": result.seconds,
+            "resumed_seconds": result.resumed_seconds}
+    if not by_perplexity:
+        info.update({"val_seen_near_miss_win": result.best_score, "kept_iteration": result.best_iteration})
+    return critic, info
