@@ -1062,6 +1062,23 @@ def test_sil_selection_compares_the_critics_pick_with_greedy(tiny_world: Path, t
     one = sil_selection(ctx, nav, critic, "val_unseen", samples=1)
     assert one["sr_critic_pick"] == one["sr_sample"] == one["sr_oracle"] and one["instructions_with_both"] == 0
     assert set(one["sr_pick_by_speaker_weight"].values()) == {one["sr_sample"]}
+    # the rational listener: the greedy walk is one of at most samples + 1 distinct paths, ranked across episodes
+    assert 1.0 <= sel["listener_candidates"] <= 7.0 and 1.0 <= one["listener_candidates"] <= 2.0
+    assert np.isnan(sel["auc_listener"]) or 0.0 <= sel["auc_listener"] <= 1.0
+
+
+def test_the_listener_posterior_counts_each_distinct_path_once() -> None:
+    """log P(tau | X) among the candidate paths with a uniform prior, by hand; repeats of a path (the
+    greedy walk sampled again, or one sample drawn twice) do not change it."""
+    from rcm_trainer.critic_check import listener_log_posterior
+
+    a, b, c = ("v0", "v1"), ("v0", "v2"), ("v0", "v3")
+    assert listener_log_posterior(-5.0, a, []) == 0.0  # alone: certain
+    assert listener_log_posterior(-5.0, a, [(-5.0, a)] * 9) == 0.0  # every sample walked the same path
+    by_hand = -5.0 - math.log(math.exp(-5.0) + math.exp(-6.0) + math.exp(-4.0))
+    assert listener_log_posterior(-5.0, a, [(-6.0, b), (-4.0, c), (-6.0, b), (-5.0, a)]) == pytest.approx(by_hand)
+    # a walk the critic likes more than its alternatives gets the higher posterior, whatever the instruction's level
+    assert listener_log_posterior(-50.0, a, [(-53.0, b)]) > listener_log_posterior(-5.0, a, [(-4.0, b)])
 
 
 def test_sil_keeps_the_trajectory_the_reranking_puts_first() -> None:

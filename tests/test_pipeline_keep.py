@@ -92,3 +92,7 @@ def test_the_kept_v12_seeds_match_the_long_schedule() -> None:
     config = trained_config(load_config(schedule="long"))
     for summary in sorted(KEPT.glob("seed*/summary.json")):
         assert json.loads(summary.read_text())["config"] == config, summary
+    # a key added since is left out only at its earlier behaviour: any other value is recorded
+    assert "select" not in config["critic"]
+    other = trained_config(load_config(sets=["critic.select=near_miss_win"], schedule="long"))
+    assert other["critic"]["select"] == "near_miss_win" and other != config

@@ -34,6 +34,7 @@ critic:
   patience: 4
   contrast_weight: 0.0
   negatives: 1
+  select: perplexity  # or near_miss_win (contrast fine-tuning)
   weight_decay: 0.0005
   view_context: true
   dropout: 0.5

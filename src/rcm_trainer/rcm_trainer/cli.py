@@ -232,7 +232,9 @@ def _run(args: argparse.Namespace, cfg) -> int:
                             temperature=ctx.cfg.sil.temperature)
         print(f"{args.split}: SR greedy {100 * sil['sr_greedy']:.1f} %, one sample {100 * sil['sr_sample']:.1f} %, "
               f"the sample of {sil['samples']} with the best R_intr (SIL's pick) {100 * sil['sr_critic_pick']:.1f} %, "
-              f"any of them {100 * sil['sr_oracle']:.1f} %; within-instruction AUC {sil['auc_within']:.3f}")
+              f"any of them {100 * sil['sr_oracle']:.1f} %; within-instruction AUC {sil['auc_within']:.3f}; the "
+              f"greedy walk's posterior among {sil['listener_candidates']:.1f} distinct paths (a rational listener) "
+              f"separates its successes from its failures with AUC {sil['auc_listener']:.3f}")
         mixed = ", ".join(f"{w} {100 * sr:.1f} %" for w, sr in sil["sr_pick_by_speaker_weight"].items())
         print(f"{args.split}: SR of the sample kept by lambda log p_critic + (1 - lambda) log pi, by lambda: {mixed}")
         houses = "; ".join(f"{scan} {100 * h['sr_greedy']:.1f} / {100 * h['sr_critic_pick']:.1f}"

@@ -33,7 +33,12 @@ greedy trajectory the policy already walks? There the instruction is the same fo
 so only the path decides the ranking. `sr_pick_by_speaker_weight` is the SR of the trajectory kept
 when the critic's log-likelihood is mixed with the policy's own, lambda log p_critic + (1 - lambda)
 log pi (`sil.speaker_weight`; 1 = the critic alone, 0 = the most probable sample). It reads the
-goals, so it is a diagnostic only.
+goals, so it is a diagnostic only. `auc_listener` asks the critic the rational listener's question
+(Speaker-Follower's pragmatic inference): the greedy walk's posterior p(X | tau) / sum_tau' p(X | tau')
+over the candidate paths the navigator itself offers (the greedy walk and the samples, each distinct
+path once, a uniform prior), ranked across episodes against the greedy walk's success. It needs no goal
+and no other model, and it removes how predictable the instruction is; a diagnostic beside R_intr, not
+the reward.
 """
 
 from __future__ import annotations
@@ -46,7 +51,7 @@ from rcm_core.metrics import evaluate, parse_results
 from rcm_core.model import Navigator
 
 from .context import Context
-from .critic_stage import teacher_trajectories, token_batch
+from .critic_stage import critic_scores, teacher_trajectories, token_batch
 from .sil import instruction_lengths, picks, sampled_and_scored
 from .word_classes import TURN_WORDS
 
@@ -168,6 +173,21 @@ def _scores(ctx: Context, critic: MatchingCritic, inputs: tuple[torch.Tensor, ..
             calibrated)
 
 
+def listener_log_posterior(own: float, own_path: tuple, alternatives: list[tuple[float, tuple]]) -> float:
+    """log P(tau | X) of a walk (`own` = its log p(X | tau), `own_path` its viewpoints) for a rational
+    listener choosing among it and `alternatives` ((log p(X | tau'), path) pairs) with a uniform prior:
+    each distinct path counts once, so repeated samples of one path do not dilute the others."""
+    candidates = {own_path: float(own)}
+    for score, path in alternatives:
+        candidates.setdefault(path, float(score))
+    return float(own) - float(np.logaddexp.reduce(np.fromiter(candidates.values(), float)))
+
+
+def _paths(results: list[dict]) -> list[tuple]:
+    """Each R2R result's walk as its sequence of viewpoints (the key that makes two walks the same path)."""
+    return [tuple(step[0] for step in r["trajectory"]) for r in results]
+
+
 def _first_after(episodes: list, i: int, offset: int, accept) -> int:
     """Index of the first episode j = i + offset, i + offset + 1, ... (cyclically) that `accept`s; i
     itself when none does."""
@@ -247,7 +267,8 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
     """SR on `split` of the greedy trajectory, of one sampled trajectory, of the sample with the best
     R_intr (SIL's pick), of the sample kept at each lambda in `speaker_weights`, and of the best sample
     (an oracle: any of them succeeds); and the mean over instructions with both outcomes among their
-    samples of the within-instruction ROC AUC of R_intr. Samples are drawn at `temperature`. `by_house`
+    samples of the within-instruction ROC AUC of R_intr; `auc_listener` (module docstring) and the mean
+    number of distinct paths it chooses among. Samples are drawn at `temperature`. `by_house`
     gives greedy SR, the pick's, one sample's and the oracle's per house: whether a pick helps differs
     from house to house more than between splits (`docs/experiments.md`, "Why SIL (unseen) gains more
     on test than on val_unseen")."""
@@ -259,10 +280,10 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
     navigator.eval()  # as SIL explores: sampling from the policy itself, without dropout
     gen = torch.Generator().manual_seed(seed)
     per_batch = max(1, EVAL_CHUNK // samples) * samples
-    ok, score = [], []
+    ok, score, posterior, listener_ok, candidates = [], [], [], [], []
     kept: dict[float, list[np.ndarray]] = {w: [] for w in speaker_weights}
-    for chunk, ro, scores in sampled_and_scored(ctx, ctx.agent(navigator), critic, episodes, samples, gen, per_batch,
-                                                temperature):
+    agent = ctx.agent(navigator)
+    for chunk, ro, scores in sampled_and_scored(ctx, agent, critic, episodes, samples, gen, per_batch, temperature):
         success = ro.final_distance <= SUCCESS_DISTANCE
         ok.append(success)
         score.append(scores.astype(float))
@@ -270,6 +291,19 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
         for w in speaker_weights:
             kept[w].append(success.reshape(-1, samples)[np.arange(len(chunk) // samples),
                                                         picks(words, ro, scores, samples, w)])
+        # the greedy walk of each instruction, scored by the critic among its samples (log p(X | tau) = |X| log R)
+        distinct = chunk[::samples]
+        walked = agent.rollout(ctx.env, distinct, "greedy", record_critic=True)
+        own = critic_scores(ctx, critic, walked.critic_inputs(), [e.instruction for e in distinct]).cpu().numpy()
+        count = np.maximum(words, 1).astype(float)  # |X| per trajectory
+        logp = count * np.log(np.maximum(scores.astype(float), 1e-300))
+        own_logp = count[::samples] * np.log(np.maximum(own.astype(float), 1e-300))
+        paths, own_paths = _paths(ro.results), _paths(walked.results)
+        listener_ok.append(walked.final_distance <= SUCCESS_DISTANCE)
+        for b in range(len(distinct)):
+            group = range(b * samples, (b + 1) * samples)
+            posterior.append(listener_log_posterior(own_logp[b], own_paths[b], [(logp[j], paths[j]) for j in group]))
+            candidates.append(len({own_paths[b], *(paths[j] for j in group)}))
     navigator.train(was)
     ok, score = np.concatenate(ok).reshape(-1, samples), np.concatenate(score).reshape(-1, samples)
     pick = ok[np.arange(len(ok)), score.argmax(1)]
@@ -286,4 +320,6 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
             "sr_sample": float(ok.mean()), "sr_critic_pick": float(pick.mean()), "sr_oracle": float(ok.any(1).mean()),
             "sr_pick_by_speaker_weight": {str(w): float(np.concatenate(v).mean()) for w, v in kept.items()},
             "instructions_with_both": len(mixed), "auc_within": float(np.mean(mixed)) if mixed else float("nan"),
+            "auc_listener": roc_auc(np.array(posterior), np.concatenate(listener_ok)),
+            "listener_candidates": float(np.mean(candidates)),
             "by_house": by_house}

@@ -53,10 +53,18 @@ def _resumed(result: FitResult) -> float:
 MACHINE_KEYS = ("data", "out", "seed", "device", "threads", "precision", "progress")
 
 
+# Keys added after seeds were recorded, with the value that was the behaviour before them: left out of
+# the record while they hold it, so earlier summaries (results/v12/) still match what they trained.
+ADDED_KEYS: dict[str, dict[str, object]] = {"critic": {"select": "perplexity"}}
+
+
 def trained_config(cfg: TrainConfig) -> dict:
-    """The configuration a seed is trained with, as its summary records it: all but MACHINE_KEYS."""
+    """The configuration a seed is trained with, as its summary records it: all but MACHINE_KEYS, and
+    ADDED_KEYS while at their earlier behaviour."""
     out = cfg.to_dict()
     out["common"] = {k: v for k, v in out["common"].items() if k not in MACHINE_KEYS}
+    for stage, keys in ADDED_KEYS.items():
+        out[stage] = {k: v for k, v in out[stage].items() if k not in keys or v != keys[k]}
     return out
 
 
