@@ -505,6 +505,17 @@ def test_the_critic_command_fine_tunes_a_speaker_and_keeps_the_best_near_miss_wi
     assert kept["perplexity"] == pytest.approx(evals[best]["val_perplexity"], rel=1e-4)
     assert main([*args[:-4], "--set", "critic.select=auc"]) == 1
     assert "critic.select" in capsys.readouterr().err
+    # critic.select_split names the split the kept score is measured on
+    unseen = tmp_path / "ft_unseen"
+    on_unseen = [a.replace(str(out), str(unseen)) for a in args] + ["--set", "critic.select_split=val_unseen"]
+    assert main(on_unseen) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    first = json.loads((unseen / "critic.log.jsonl").read_text().splitlines()[0])
+    start = critic_perplexity(ctx, ctx.load_critic(tiny_models["critic"]), ctx.dataset.splits["val_unseen"])
+    assert first["iteration"] == 0 and first["val_perplexity"] == pytest.approx(start["perplexity"], rel=1e-5)
+    assert "val_unseen_near_miss_win" in info and "val_unseen_perplexity" in info
+    assert main([*on_unseen, "--set", "critic.select_split=nowhere"]) == 1
+    assert "critic.select_split 'nowhere'" in capsys.readouterr().err
 
 
 def test_resume_continues_from_the_saved_state(tiny_world: Path, tmp_path: Path) -> None:

@@ -35,6 +35,7 @@ critic:
   contrast_weight: 0.0
   negatives: 1
   select: perplexity  # or near_miss_win (contrast fine-tuning)
+  select_split: val_seen
   weight_decay: 0.0005
   view_context: true
   dropout: 0.5

@@ -273,7 +273,8 @@ def check_splits(args: argparse.Namespace, cfg, known: list[str]) -> None:
     """Every split a command or the config names exists in the data (ValueError naming it, not a KeyError
     halfway through a run)."""
     c = cfg.common
-    named = [("--split", getattr(args, "split", None)), ("common.select_split", c.select_split)]
+    named = [("--split", getattr(args, "split", None)), ("common.select_split", c.select_split),
+             ("critic.select_split", cfg.critic.select_split)]
     named += [("--splits", s) for s in getattr(args, "splits", None) or []]
     named += [("common.curve_splits", s.strip()) for s in c.curve_splits.split(",") if s.strip()]
     for source, split in named:

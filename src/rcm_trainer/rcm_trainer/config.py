@@ -80,6 +80,9 @@ class CriticStageConfig:
     # val_seen instructions whose reference path out-scores a near miss (for contrast fine-tuning,
     # which trades perplexity for that preference)
     select: str = "perplexity"
+    # the split whose reference paths and instructions that score is measured on (val_unseen: the split
+    # that selects the navigators, for a speaker meant to score walks in unseen houses)
+    select_split: str = "val_seen"
     weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
     view_context: bool = True  # the speaker's decoder also attends over every view (a deviation)
     dropout: float = K.DROPOUT  # the speaker's own (model.dropout is the navigator's)

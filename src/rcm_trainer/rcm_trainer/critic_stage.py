@@ -132,7 +132,7 @@ def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | 
                     ) -> tuple[MatchingCritic, dict]:
     """Train the critic (from `init` when given: fine-tuning a pre-trained speaker, whose own
     architecture and dropout then hold; the critic stage's lr, schedule and losses apply). Early
-    stopping keeps the best val_seen `critic.select`."""
+    stopping keeps the best `critic.select` on `critic.select_split`."""
     cfg = ctx.cfg.critic
     critic = init if init is not None else ctx.new_critic()
     for p in critic.parameters():
@@ -156,7 +156,7 @@ def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | 
                                      cfg.negatives)
         return nll + cfg.contrast_weight * contrast, {"nll": float(nll.detach()), "contrast": float(contrast.detach())}
 
-    val = ctx.dataset.splits["val_seen"]
+    val = ctx.dataset.splits[cfg.select_split]
     by_perplexity = cfg.select == "perplexity"
     result = fit(ctx, stage, critic, cfg.lr, cfg.iterations, cfg.patience, step,
                  lambda: critic_perplexity(ctx, critic, val), cfg.select, higher_is_better=not by_perplexity,
@@ -166,9 +166,9 @@ def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | 
     critic.eval()
     kept = next((r for r in result.history if r.get("iteration") == result.best_iteration and "val_perplexity" in r),
                 {})
-    info = {"val_seen_perplexity": kept.get("val_perplexity", result.best_score) if not by_perplexity
+    info = {f"{cfg.select_split}_perplexity": kept.get("val_perplexity", result.best_score) if not by_perplexity
             else result.best_score, "iterations": result.iterations, "seconds": result.seconds,
             "resumed_seconds": result.resumed_seconds}
     if not by_perplexity:
-        info.update({"val_seen_near_miss_win": result.best_score, "kept_iteration": result.best_iteration})
+        info.update({f"{cfg.select_split}_near_miss_win": result.best_score, "kept_iteration": result.best_iteration})
     return critic, info
