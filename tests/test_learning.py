@@ -516,6 +516,9 @@ def test_the_critic_command_fine_tunes_a_speaker_and_keeps_the_best_near_miss_wi
     assert "val_unseen_near_miss_win" in info and "val_unseen_perplexity" in info
     assert main([*on_unseen, "--set", "critic.select_split=nowhere"]) == 1
     assert "critic.select_split 'nowhere'" in capsys.readouterr().err
+    from rcm_trainer.critic_stage import pretrain_critic  # the pipeline's way in, without the command's check
+    with pytest.raises(ValueError, match=r"critic.select_split 'nowhere': not a split"):
+        pretrain_critic(Context.create(small_config(tiny_world, tmp_path / "bad", "critic.select_split=nowhere")))
 
 
 def test_resume_continues_from_the_saved_state(tiny_world: Path, tmp_path: Path) -> None:

@@ -76,9 +76,9 @@ class CriticStageConfig:
     # > 0: also train the reference path to out-score near-miss paths (critic_stage; a deviation)
     contrast_weight: float = 0.0
     negatives: int = 1  # near-miss paths per instruction when contrast_weight > 0
-    # what early stopping keeps: the lowest val_seen perplexity, or (near_miss_win) the highest share of
-    # val_seen instructions whose reference path out-scores a near miss (for contrast fine-tuning,
-    # which trades perplexity for that preference)
+    # what early stopping keeps, measured on select_split: the lowest perplexity, or (near_miss_win) the
+    # highest share of instructions whose reference path out-scores a near miss (for contrast
+    # fine-tuning, which trades perplexity for that preference)
     select: str = "perplexity"
     # the split whose reference paths and instructions that score is measured on (val_unseen: the split
     # that selects the navigators, for a speaker meant to score walks in unseen houses)

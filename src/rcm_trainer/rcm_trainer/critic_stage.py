@@ -156,6 +156,9 @@ def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | 
                                      cfg.negatives)
         return nll + cfg.contrast_weight * contrast, {"nll": float(nll.detach()), "contrast": float(contrast.detach())}
 
+    if cfg.select_split not in ctx.dataset.splits:  # the pipeline names no split before its first stage
+        raise ValueError(f"critic.select_split {cfg.select_split!r}: not a split of {ctx.cfg.common.data} "
+                         f"(it has {', '.join(ctx.dataset.splits)})")
     val = ctx.dataset.splits[cfg.select_split]
     by_perplexity = cfg.select == "perplexity"
     result = fit(ctx, stage, critic, cfg.lr, cfg.iterations, cfg.patience, step,
