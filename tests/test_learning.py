@@ -519,6 +519,8 @@ def test_the_critic_command_fine_tunes_a_speaker_and_keeps_the_best_near_miss_wi
     from rcm_trainer.critic_stage import pretrain_critic  # the pipeline's way in, without the command's check
     with pytest.raises(ValueError, match=r"critic.select_split 'nowhere': not a split"):
         pretrain_critic(Context.create(small_config(tiny_world, tmp_path / "bad", "critic.select_split=nowhere")))
+    with pytest.raises(ValueError, match=r"common.select_split 'nowhere': not a split"):  # its twin, the same way
+        Context.create(small_config(tiny_world, tmp_path / "bad2", "common.select_split=nowhere"))
 
 
 def test_resume_continues_from_the_saved_state(tiny_world: Path, tmp_path: Path) -> None:

@@ -270,16 +270,10 @@ def _run(args: argparse.Namespace, cfg) -> int:
 
 
 def check_splits(args: argparse.Namespace, cfg, known: list[str]) -> None:
-    """Every split a command or the config names exists in the data (ValueError naming it, not a KeyError
-    halfway through a run)."""
-    c = cfg.common
-    named = [("--split", getattr(args, "split", None)), ("common.select_split", c.select_split),
-             ("critic.select_split", cfg.critic.select_split)]
-    named += [("--splits", s) for s in getattr(args, "splits", None) or []]
-    named += [("common.curve_splits", s.strip()) for s in c.curve_splits.split(",") if s.strip()]
-    for source, split in named:
-        if split is not None and split not in known:
-            raise ValueError(f"{source} {split!r}: not a split of {c.data} (it has {', '.join(known)})")
+    """Every split the command names exists in the data (those the config names: Context.create)."""
+    from .context import require_splits
+    named = [("--split", getattr(args, "split", None))] + [("--splits", s) for s in getattr(args, "splits", None) or []]
+    require_splits(named, known, cfg.common.data)
 
 
 def export(path: Path, kind: str, out: Path) -> int:

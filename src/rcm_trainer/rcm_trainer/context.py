@@ -49,6 +49,21 @@ def training_vocabulary(ds: R2RDataset, min_count: int) -> Vocabulary:
     return Vocabulary.build([e.instruction for e in ds.splits["train"]], min_count)
 
 
+def config_splits(cfg: TrainConfig) -> list[tuple[str, str]]:
+    """(key, split) for every split the configuration names."""
+    c = cfg.common
+    named = [("common.select_split", c.select_split), ("critic.select_split", cfg.critic.select_split)]
+    return named + [("common.curve_splits", s.strip()) for s in c.curve_splits.split(",") if s.strip()]
+
+
+def require_splits(named: list[tuple[str, str | None]], known: list[str], data: str) -> None:
+    """ValueError naming the first (source, split) whose split is not in `known` (None is skipped): one
+    line before a stage runs, not a KeyError halfway through one."""
+    for source, split in named:
+        if split is not None and split not in known:
+            raise ValueError(f"{source} {split!r}: not a split of {data} (it has {', '.join(known)})")
+
+
 @dataclass
 class Context:
     cfg: TrainConfig
@@ -68,6 +83,7 @@ class Context:
         rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
         seed_everything(c.seed)
         ds = dataset or R2RDataset(Path(c.data), SPLITS)
+        require_splits(config_splits(cfg), list(ds.splits), c.data)
         vocab = training_vocabulary(ds, c.min_word_count)
         out = Path(c.out)
         out.mkdir(parents=True, exist_ok=True)

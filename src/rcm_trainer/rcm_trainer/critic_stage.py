@@ -156,9 +156,6 @@ def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | 
                                      cfg.negatives)
         return nll + cfg.contrast_weight * contrast, {"nll": float(nll.detach()), "contrast": float(contrast.detach())}
 
-    if cfg.select_split not in ctx.dataset.splits:  # the pipeline names no split before its first stage
-        raise ValueError(f"critic.select_split {cfg.select_split!r}: not a split of {ctx.cfg.common.data} "
-                         f"(it has {', '.join(ctx.dataset.splits)})")
     val = ctx.dataset.splits[cfg.select_split]
     by_perplexity = cfg.select == "perplexity"
     result = fit(ctx, stage, critic, cfg.lr, cfg.iterations, cfg.patience, step,
@@ -167,11 +164,10 @@ def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | 
     for p in critic.parameters():
         p.requires_grad_(False)  # frozen from here on
     critic.eval()
-    kept = next((r for r in result.history if r.get("iteration") == result.best_iteration and "val_perplexity" in r),
-                {})
-    info = {f"{cfg.select_split}_perplexity": kept.get("val_perplexity", result.best_score) if not by_perplexity
-            else result.best_score, "iterations": result.iterations, "seconds": result.seconds,
-            "resumed_seconds": result.resumed_seconds}
-    if not by_perplexity:
-        info.update({f"{cfg.select_split}_near_miss_win": result.best_score, "kept_iteration": result.best_iteration})
-    return critic, info
+    info = {"iterations": result.iterations, "seconds": result.seconds, "resumed_seconds": result.resumed_seconds}
+    if by_perplexity:
+        return critic, {f"{cfg.select_split}_perplexity": result.best_score, **info}
+    kept = next(r for r in result.history if r.get("iteration") == result.best_iteration and "val_perplexity" in r)
+    return critic, {f"{cfg.select_split}_perplexity": kept["val_perplexity"],
+                    f"{cfg.select_split}_near_miss_win": result.best_score, "kept_iteration": result.best_iteration,
+                    **info}
