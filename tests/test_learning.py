@@ -523,6 +523,31 @@ def test_the_critic_command_fine_tunes_a_speaker_and_keeps_the_best_near_miss_wi
         Context.create(small_config(tiny_world, tmp_path / "bad2", "common.select_split=nowhere"))
 
 
+def test_common_vocabulary_reads_a_checkpoints_words_on_data_with_other_words(
+        tiny_world: Path, tiny_models: dict, tmp_path: Path) -> None:
+    """common.vocabulary: every model reads the named checkpoint's vocabulary, not the one the data's
+    training instructions give, so a speaker fine-tunes on a world with more words (those it lacks
+    read as <UNK>). Without the key that checkpoint is refused; a missing file is refused naming it."""
+    from rcm_core.checkpoint import CheckpointError
+    from rcm_core.vocabulary import UNK
+    from rcm_trainer.context import Context
+
+    wide = Context.create(small_config(tiny_world, tmp_path / "wide", "common.min_word_count=1"))
+    wide.save(tmp_path / "wide.pt", "critic", wide.new_critic())
+    own = Context.create(small_config(tiny_world, tmp_path / "own"))
+    assert len(own.vocab) < len(wide.vocab)  # the data's own vocabulary differs from the checkpoint's
+    with pytest.raises(CheckpointError, match="vocabulary"):
+        own.load_critic(tmp_path / "wide.pt")
+    ctx = Context.create(small_config(tiny_world, tmp_path / "ft", f"common.vocabulary={tmp_path / 'wide.pt'}"))
+    assert ctx.vocab == wide.vocab
+    ctx.load_critic(tmp_path / "wide.pt")  # loads now
+    narrow = Context.create(small_config(tiny_world, tmp_path / "n", f"common.vocabulary={tiny_models['critic']}"))
+    rare = next(w for w in wide.vocab.words[4:] if w not in narrow.vocab.index)
+    assert narrow.vocab.encode(rare)[0] == UNK
+    with pytest.raises(CheckpointError, match="nowhere.pt: checkpoint not found"):
+        Context.create(small_config(tiny_world, tmp_path / "x", f"common.vocabulary={tmp_path / 'nowhere.pt'}"))
+
+
 def test_resume_continues_from_the_saved_state(tiny_world: Path, tmp_path: Path) -> None:
     from rcm_trainer.context import Context
     from rcm_trainer.supervised import train_supervised

@@ -42,9 +42,7 @@ def save_atomic(obj: Any, path: Path) -> None:
     tmp.replace(path)
 
 
-def read_checkpoint(path: Path, kind: str, feature_dim: int | None = None,
-                    vocab: Vocabulary | None = None) -> dict:
-    path = Path(path)
+def _read_blob(path: Path) -> dict:
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
     try:
@@ -53,6 +51,23 @@ def read_checkpoint(path: Path, kind: str, feature_dim: int | None = None,
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e)[:200]})") from None
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not an {FORMAT} file")
+    return blob
+
+
+def checkpoint_vocabulary(path: Path) -> Vocabulary:
+    """The vocabulary a checkpoint of either kind reads (to train or score on another world's data
+    with a model's own words: the words it lacks read as <UNK>)."""
+    path = Path(path)
+    try:
+        return Vocabulary(_read_blob(path)["vocab"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: holds no readable vocabulary ({e})") from None
+
+
+def read_checkpoint(path: Path, kind: str, feature_dim: int | None = None,
+                    vocab: Vocabulary | None = None) -> dict:
+    path = Path(path)
+    blob = _read_blob(path)
     if blob.get("kind") != kind:
         raise CheckpointError(f"{path}: holds a {blob.get('kind')!r} model, expected {kind!r}")
     if feature_dim is not None and blob["feature_dim"] != feature_dim:

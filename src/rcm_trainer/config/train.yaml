@@ -9,6 +9,7 @@ common:
   batch_size: 64
   max_steps: 10
   min_word_count: 5
+  vocabulary: ''
   glove: ''
   eval_every: 50
   select_split: val_unseen

@@ -34,6 +34,9 @@ class CommonConfig:
     batch_size: int = 64
     max_steps: int = DEFAULT_MAX_STEPS
     min_word_count: int = 5
+    # a checkpoint whose vocabulary every model reads, instead of the training instructions' words seen
+    # min_word_count times: fine-tuning or scoring a model on another world's data ('' = build it)
+    vocabulary: str = ""
     glove: str = ""  # optional GloVe text file for the navigator's word embedding
     eval_every: int = 50
     select_split: str = "val_unseen"  # early stopping / model selection split

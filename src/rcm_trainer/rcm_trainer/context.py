@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
-from rcm_core.checkpoint import load_model, save_atomic, save_checkpoint
+from rcm_core.checkpoint import checkpoint_vocabulary, load_model, save_atomic, save_checkpoint
 from rcm_core.conventions import SPLITS
 from rcm_core.critic import CriticConfig, MatchingCritic, require_kind
 from rcm_core.dataset import Episode, R2RDataset
@@ -84,7 +84,7 @@ class Context:
         seed_everything(c.seed)
         ds = dataset or R2RDataset(Path(c.data), SPLITS)
         require_splits(config_splits(cfg), list(ds.splits), c.data)
-        vocab = training_vocabulary(ds, c.min_word_count)
+        vocab = checkpoint_vocabulary(Path(c.vocabulary)) if c.vocabulary else training_vocabulary(ds, c.min_word_count)
         out = Path(c.out)
         out.mkdir(parents=True, exist_ok=True)
         return cls(cfg, ds, PanoramicEnv(ds, c.max_steps), vocab, pick_device(c.device), out, rank, world)
