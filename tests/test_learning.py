@@ -1224,6 +1224,15 @@ def test_the_language_table_marks_figures_that_older_summaries_lack() -> None:
     assert only_old.count("| - ") == 4  # names swapped, turns mirrored, on both splits
 
 
+def test_the_critic_row_gives_the_perplexity_of_the_split_the_seed_selected_on() -> None:
+    from rcm_trainer.report import critic_perplexity_cell
+
+    assert critic_perplexity_cell({"stages": {"critic": {"val_seen_perplexity": 3.19, "seconds": 9.0}}}) == "3.2"
+    unseen = {"val_unseen_perplexity": 5.23, "val_unseen_near_miss_win": 0.9}
+    assert critic_perplexity_cell({"stages": {"critic": unseen}}) == "5.2 (val_unseen)"
+    assert critic_perplexity_cell({"stages": {}}) == "-"
+
+
 def test_turn_dropout_removes_the_turn_words_of_a_share_of_the_episodes(tiny_world: Path, tmp_path: Path) -> None:
     from rcm_trainer.context import Context
     from rcm_trainer.supervised import drop_batch_turns, train_supervised

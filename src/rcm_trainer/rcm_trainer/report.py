@@ -106,6 +106,18 @@ def findings(agg: dict) -> list[dict]:
 NOTES_FILE = "notes.md"
 
 
+def critic_perplexity_cell(seed: dict) -> str:
+    """The critic stage's validation perplexity, on whichever split `critic.select_split` named
+    (its summary key is `<split>_perplexity`); the split is named unless it is val_seen."""
+    critic = seed.get("stages", {}).get("critic", {})
+    found = [(k.removesuffix("_perplexity"), v) for k, v in critic.items()
+             if k.endswith("_perplexity") and isinstance(v, (int, float))]
+    if not found:
+        return "-"
+    split, value = found[0]
+    return f"{value:.1f}" + ("" if split == "val_seen" else f" ({split})")
+
+
 def write_tables(seeds: list[dict], out: Path, commands: list[str]) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     agg = aggregate(seeds)
@@ -135,8 +147,8 @@ def write_tables(seeds: list[dict], out: Path, commands: list[str]) -> dict:
              "supervised RCM navigator's successful from failed greedy trajectories on val_unseen (ROC AUC; 0.5 = "
              "no better than chance).", "",
              "| | " + " | ".join(f"seed {s['seed']}" for s in seeds) + " |", "|---|" + "---|" * len(seeds)]
-    for label, stage, key, fmt in (("val_seen perplexity", "critic", "val_seen_perplexity", "{:.1f}"),
-                                   ("ROC AUC of R_intr (val_unseen)", "critic_check", "auc", "{:.3f}"),
+    text.append("| val_seen perplexity | " + " | ".join(critic_perplexity_cell(s) for s in seeds) + " |")
+    for label, stage, key, fmt in (("ROC AUC of R_intr (val_unseen)", "critic_check", "auc", "{:.3f}"),
                                    ("ROC AUC against the house's other trajectories", "critic_check", "auc_contrast",
                                     "{:.3f}"),
                                    ("failures: the reference path out-scores the failed trajectory", "critic_check",
