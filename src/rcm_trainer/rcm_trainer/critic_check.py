@@ -273,14 +273,11 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
     from house to house more than between splits (`docs/experiments.md`, "Why SIL (unseen) gains more
     on test than on val_unseen")."""
     episodes = ctx.dataset.splits[split]
-    _, results = ctx.evaluate_navigator(navigator, split, episodes=episodes)  # results only: scored once here
-    greedy, scored = evaluate(parse_results(None, results), ctx.dataset, split)
-    greedy_ok = {s.instr_id: bool(s.success) for s in scored}
     was = navigator.training
     navigator.eval()  # as SIL explores: sampling from the policy itself, without dropout
     gen = torch.Generator().manual_seed(seed)
     per_batch = max(1, EVAL_CHUNK // samples) * samples
-    ok, score, posterior, listener_ok, candidates = [], [], [], [], []
+    ok, score, posterior, listener_ok, candidates, greedy_results = [], [], [], [], [], []
     kept: dict[float, list[np.ndarray]] = {w: [] for w in speaker_weights}
     agent = ctx.agent(navigator)
     for chunk, ro, scores in sampled_and_scored(ctx, agent, critic, episodes, samples, gen, per_batch, temperature):
@@ -294,6 +291,7 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
         # the greedy walk of each instruction, scored by the critic among its samples (log p(X | tau) = |X| log R)
         distinct = chunk[::samples]
         walked = agent.rollout(ctx.env, distinct, "greedy", record_critic=True)
+        greedy_results += walked.results  # the greedy walks, scored officially below (one walk each)
         own = critic_scores(ctx, critic, walked.critic_inputs(), [e.instruction for e in distinct]).cpu().numpy()
         count = np.maximum(words, 1).astype(float)  # |X| per trajectory
         logp = count * np.log(np.maximum(scores.astype(float), 1e-300))
@@ -305,6 +303,8 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
             posterior.append(listener_log_posterior(own_logp[b], own_paths[b], [(logp[j], paths[j]) for j in group]))
             candidates.append(len({own_paths[b], *(paths[j] for j in group)}))
     navigator.train(was)
+    greedy, scored = evaluate(parse_results(None, greedy_results), ctx.dataset, split)
+    greedy_ok = {s.instr_id: bool(s.success) for s in scored}
     ok, score = np.concatenate(ok).reshape(-1, samples), np.concatenate(score).reshape(-1, samples)
     pick = ok[np.arange(len(ok)), score.argmax(1)]
     mixed = [roc_auc(score[i], ok[i]) for i in range(len(ok)) if 0 < ok[i].sum() < samples]
