@@ -568,6 +568,40 @@ def test_resume_continues_from_the_saved_state(tiny_world: Path, tmp_path: Path)
     assert again.iterations == 6 and (tmp_path / "sl.log.jsonl").read_text().count('"loss"') == 6
 
 
+@pytest.mark.parametrize("stage", ["supervised", "critic", "rl"])
+def test_a_resumed_stage_draws_what_an_uninterrupted_one_draws(stage: str, tiny_world: Path, tmp_path: Path) -> None:
+    """The stage's own streams (batches, dropout masks, near misses, the feedback sampler) are saved with
+    its loop state: stopped at 4 and resumed to 6, a stage logs the losses of a run straight to 6."""
+    from rcm_trainer.context import Context
+    from rcm_trainer.critic_stage import pretrain_critic
+    from rcm_trainer.reinforce import train_rl
+    from rcm_trainer.supervised import train_supervised
+
+    sets = ["common.eval_every=2", "common.ema_decay=0", f"{stage}.patience=100", "supervised.feedback=sample",
+            "supervised.env_dropout=0.3", "critic.env_dropout=0.3", "critic.contrast_weight=1", "rl.intrinsic=false"]
+
+    def run(out: Path, iterations: int) -> None:
+        ctx = Context.create(small_config(tiny_world, out, f"{stage}.iterations={iterations}", *sets))
+        if stage == "supervised":
+            train_supervised(ctx, ctx.new_navigator(), stage)
+        elif stage == "rl":
+            train_rl(ctx, ctx.new_navigator(), None, stage)
+        else:
+            pretrain_critic(ctx, stage)
+
+    def losses(out: Path) -> list[float]:
+        return [json.loads(line)["loss"] for line in (out / f"{stage}.log.jsonl").read_text().splitlines()
+                if '"loss"' in line]
+
+    run(tmp_path / "straight", 6)
+    run(tmp_path / "resumed", 4)
+    run(tmp_path / "resumed", 6)
+    straight, resumed = losses(tmp_path / "straight"), losses(tmp_path / "resumed")
+    assert len(straight) == len(resumed) == 6
+    assert resumed == pytest.approx(straight, rel=1e-5)
+    assert resumed[4:] != pytest.approx(straight[:2], rel=1e-3)  # not the first batches again
+
+
 def test_a_stage_that_early_stopping_ended_resumes_as_ended(tiny_world: Path, tmp_path: Path,
                                                              monkeypatch: pytest.MonkeyPatch) -> None:
     from rcm_trainer.context import Context

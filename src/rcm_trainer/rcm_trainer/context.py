@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -186,14 +187,60 @@ class Context:
         return summary, results
 
 
-def batches(items: list, batch_size: int, rng: np.random.Generator) -> Iterator[list]:
-    """Endless shuffled batches (each epoch a new permutation)."""
-    if not items:
-        raise ValueError("no training items")
-    while True:
-        order = rng.permutation(len(items))
-        for i in range(0, len(order) - batch_size + 1 if len(order) >= batch_size else 1, batch_size):
-            yield [items[j] for j in order[i:i + batch_size]]
+class BatchStream:
+    """Endless shuffled batches (each epoch a new permutation). Its `state()` travels with a stage's
+    loop state (`fit`'s `streams`), so a resumed stage draws the batches an uninterrupted one would."""
+
+    def __init__(self, items: list, batch_size: int, rng: np.random.Generator) -> None:
+        self.items, self.batch_size, self.rng = items, batch_size, rng
+        self.order: np.ndarray | None = None
+        self.pos = 0
+
+    def __iter__(self) -> BatchStream:
+        return self
+
+    def __next__(self) -> list:
+        if not self.items:
+            raise ValueError("no training items")
+        n = len(self.items)
+        stop = n - self.batch_size + 1 if n >= self.batch_size else 1  # whole batches only
+        if self.order is None or self.pos >= stop:
+            self.order, self.pos = self.rng.permutation(n), 0
+        i, self.pos = self.pos, self.pos + self.batch_size
+        return [self.items[j] for j in self.order[i:i + self.batch_size]]
+
+    def state(self) -> dict:
+        return {"rng": self.rng.bit_generator.state, "pos": self.pos,
+                "order": None if self.order is None else torch.from_numpy(self.order.astype(np.int64))}
+
+    def load(self, state: dict) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self.pos = int(state["pos"])
+        self.order = None if state["order"] is None else state["order"].numpy()
+
+
+def batches(items: list, batch_size: int, rng: np.random.Generator) -> BatchStream:
+    return BatchStream(items, batch_size, rng)
+
+
+Stream = BatchStream | np.random.Generator | torch.Generator  # a stage's random streams beside torch's own
+
+
+def stream_state(stream: Stream) -> Any:
+    if isinstance(stream, BatchStream):
+        return stream.state()
+    if isinstance(stream, np.random.Generator):
+        return stream.bit_generator.state
+    return stream.get_state()
+
+
+def load_stream(stream: Stream, state: Any) -> None:
+    if isinstance(stream, BatchStream):
+        stream.load(state)
+    elif isinstance(stream, np.random.Generator):
+        stream.bit_generator.state = state
+    else:
+        stream.set_state(state)
 
 
 def sync_gradients(model: torch.nn.Module, world_size: int) -> None:
@@ -272,13 +319,16 @@ class FitResult:
 
 def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations: int, patience: int,
         step_loss: Callable[[int], tuple[torch.Tensor, dict]], score: Callable[[], dict] | None,
-        score_key: str, higher_is_better: bool = True, clip: float = 40.0, weight_decay: float = 0.0) -> FitResult:
+        score_key: str, higher_is_better: bool = True, clip: float = 40.0, weight_decay: float = 0.0,
+        streams: dict[str, Stream] | None = None) -> FitResult:
     """Generic loop: Adam steps on `step_loss(it)`, evaluation every `eval_every` iterations with
     early stopping on `score()[score_key]`, best weights restored at the end. The loop state is saved
     at every evaluation (`<out>/<stage>.state.pt`, with the seconds spent so far; written whole or not
     at all, so a killed sitting leaves the previous state) and resumed from when present. With
     `common.ema_decay` > 0 the evaluations, the kept best and the returned model use the running
-    average of the weights (`WeightAverage`) instead of the last step's."""
+    average of the weights (`WeightAverage`) instead of the last step's. `streams` are the stage's
+    own random streams (batches, dropout masks, samplers): saved and restored with the loop state, as
+    torch's global RNG is, so a resumed stage continues them instead of starting them again."""
     c = ctx.cfg.common
     opt = ctx.optimizer(model, lr, weight_decay)
     broadcast_parameters(model, ctx.world_size)
@@ -296,6 +346,9 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
         best_state = saved["best_state"]
         torch.set_rng_state(saved["torch_rng"])
         earlier = float(saved.get("seconds", 0.0))
+        for name, state in (saved.get("streams") or {}).items():  # a state saved before streams were has none
+            if streams and name in streams:
+                load_stream(streams[name], state)
         if average is not None:
             if "average" not in saved:
                 raise ValueError(f"{state_path}: saved without common.ema_decay; resume with the same setting")
@@ -338,6 +391,7 @@ def fit(ctx: Context, stage: str, model: torch.nn.Module, lr: float, iterations:
                              "best": best, "best_it": best_it, "bad": bad, "history": json.dumps(history),
                              "best_state": best_state, "torch_rng": torch.get_rng_state(),
                              "seconds": earlier + time.perf_counter() - t0,
+                             "streams": {k: stream_state(v) for k, v in (streams or {}).items()},
                              **({"average": average.state()} if average is not None else {})}, state_path)
         ctx.log(stage, rec)
         if bar is not None:

@@ -160,7 +160,7 @@ def pretrain_critic(ctx: Context, stage: str = "critic", init: MatchingCritic | 
     by_perplexity = cfg.select == "perplexity"
     result = fit(ctx, stage, critic, cfg.lr, cfg.iterations, cfg.patience, step,
                  lambda: critic_perplexity(ctx, critic, val), cfg.select, higher_is_better=not by_perplexity,
-                 weight_decay=cfg.weight_decay)
+                 weight_decay=cfg.weight_decay, streams={"batches": it, "negatives": neg_rng, "env_dropout": env_rng})
     for p in critic.parameters():
         p.requires_grad_(False)  # frozen from here on
     critic.eval()

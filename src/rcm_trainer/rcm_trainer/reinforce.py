@@ -164,4 +164,5 @@ def train_rl(ctx: Context, model: Navigator, critic: MatchingCritic | None, stag
         return loss, info
 
     return fit(ctx, stage, model, cfg.lr, cfg.iterations, cfg.patience, step,
-               lambda: selection_score(ctx, model), "spl", weight_decay=cfg.weight_decay)
+               lambda: selection_score(ctx, model), "spl", weight_decay=cfg.weight_decay,
+               streams={"batches": it, "sampler": gen})

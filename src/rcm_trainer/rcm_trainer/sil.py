@@ -139,7 +139,7 @@ def train_sil(ctx: Context, model: Navigator, critic: MatchingCritic, stage: str
         results.append(fit(ctx, name, model, cfg.lr, cfg.iterations, cfg.patience,
                            lambda _, agent=agent, it=it: (sil_loss(agent, ctx, next(it)), {}),
                            None if unseen else (lambda: selection_score(ctx, model)), "spl",
-                           weight_decay=cfg.weight_decay))
+                           weight_decay=cfg.weight_decay, streams={"batches": it}))
     last = results[-1]
     if len(results) == 1:
         return last, info

@@ -120,7 +120,9 @@ def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Epi
         return fit(ctx, name, model, lr, iterations, cfg.patience,
                    lambda i: (sl_loss(agent, ctx, batch(i), cfg.feedback, gen, cfg.student_weight, cfg.env_dropout,
                                       mask_rng, open_steps, cfg.open_step_weight), {}),
-                   lambda: selection_score(ctx, model), "spl", weight_decay=cfg.weight_decay)
+                   lambda: selection_score(ctx, model), "spl", weight_decay=cfg.weight_decay,
+                   streams={"batches": it, "feedback": gen, "env_dropout": mask_rng,
+                            **({"turn_dropout": turns_rng} if turns_rng is not None else {})})
 
     if not 0.0 < cfg.anneal_factor <= 1.0:
         raise ValueError(f"supervised.anneal_factor {cfg.anneal_factor} must be in (0, 1]")
