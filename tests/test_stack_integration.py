@@ -280,6 +280,7 @@ def test_bad_moves_wrong_features_and_absent_critic(tiny_world: Path, tiny_model
     assert eps[0]["status"] == "stopped" and eps[0]["reason"] == "critic score missing"
     assert math.isnan(eps[0]["critic_score"]) and eps[0]["steps"] == 0
     assert eps[1]["status"] == "timeout" and eps[1]["success"] == 0.0  # nobody answered the second one
+    assert "starting episode 3" not in log  # the last episode over, it finishes without waiting for a navigator
 
 
 def test_wrong_feature_size_is_reported(tiny_models: dict, tmp_path: Path, domain_id: int) -> None:

@@ -377,6 +377,8 @@ class SimNode(Node):
             _, status, _ = self.pending_result
             self.pending_result = None
             self.publish_result(self.sim.finish(status, "critic score missing"))
+        elif self.phase == "between" and self.dataset_mode and self.sim.remaining <= 0:
+            self.start_next()  # the last one is over: finish now, not after waiting for a navigator
         elif self.phase == "between" and self.dataset_mode:
             # the next episode waits for a navigator too (one may have died and be restarting)
             self.phase, self.ready_since = "waiting", None
