@@ -73,6 +73,8 @@ class Rollout:
     critic_panoramas: list[torch.Tensor] = field(default_factory=list)  # [B, 36, D+128] per decision
     critic_actions: list[torch.Tensor] = field(default_factory=list)  # [B, D+128] feature of the action taken
     states: list[torch.Tensor] = field(default_factory=list)  # [B, H] h_t behind each decision (record_states)
+    # [B, T] log pi(a_t | s_t) of the same actions, decided again under the `contrast` instructions
+    contrast_log_prob: torch.Tensor | None = None
     results: list[dict] = field(default_factory=list)
 
     def active_mask(self) -> torch.Tensor:
@@ -119,7 +121,7 @@ class NavigatorAgent:
     def rollout(self, env: PanoramicEnv, episodes: list, mode: str = "greedy",
                 replay: list[list[int]] | None = None, generator: torch.Generator | None = None,
                 record_critic: bool = False, temperature: float = 1.0, record_states: bool = False,
-                feature_masks: torch.Tensor | None = None) -> Rollout:
+                feature_masks: torch.Tensor | None = None, contrast: list[str] | None = None) -> Rollout:
         """Run `episodes` to their end; the forward pass runs in `precision` (backward outside it).
         Greedy and sampled rollouts decide step by step and drop finished episodes from the batch the
         navigator runs on; teacher forcing and replay decide all steps at once. A sampled rollout draws
@@ -127,22 +129,27 @@ class NavigatorAgent:
         `record_states` keeps h_t of every step-by-step decision, detached (a learned value baseline reads it).
         `feature_masks` [B, D] multiplies the image channels of episode b's views and candidates (and so
         of its previous action) by row b (environmental dropout in training; rcm_core.env_dropout); the
-        critic's records stay unmasked."""
+        critic's records stay unmasked. `contrast` (teacher forcing or replay): one instruction per
+        episode under which the same walk is decided again, with the same dropout masks past the
+        instruction encoder (`Rollout.contrast_log_prob`; supervised.names_contrast)."""
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
+        if contrast is not None and (mode not in ("teacher", "replay") or len(contrast) != len(episodes)):
+            raise ValueError("contrast needs teacher forcing or replay and one instruction per episode")
         with autocast(self.device, self.precision):
             return self._rollout(env, episodes, mode, replay, generator, record_critic, temperature, record_states,
-                                 feature_masks)
+                                 feature_masks, contrast)
 
     def _rollout(self, env: PanoramicEnv, episodes: list, mode: str, replay: list[list[int]] | None,
                  generator: torch.Generator | None, record_critic: bool, temperature: float = 1.0,
-                 record_states: bool = False, feature_masks: torch.Tensor | None = None) -> Rollout:
+                 record_states: bool = False, feature_masks: torch.Tensor | None = None,
+                 contrast: list[str] | None = None) -> Rollout:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
         if record_states and mode not in ("sample", "greedy"):
             raise ValueError("record_states needs a step-by-step rollout (sample or greedy)")
         if mode in ("teacher", "replay"):
-            return self._rollout_known_actions(env, episodes, mode, replay, record_critic, feature_masks)
+            return self._rollout_known_actions(env, episodes, mode, replay, record_critic, feature_masks, contrast)
         obs = env.reset(episodes)
         instruction = self.encode([e.instruction for e in episodes])
         dtype = compute_dtype(instruction.words)
@@ -214,10 +221,12 @@ class NavigatorAgent:
 
     def _rollout_known_actions(self, env: PanoramicEnv, episodes: list, mode: str,
                                replay: list[list[int]] | None, record_critic: bool = False,
-                               feature_masks: torch.Tensor | None = None) -> Rollout:
+                               feature_masks: torch.Tensor | None = None,
+                               contrast: list[str] | None = None) -> Rollout:
         """Teacher forcing or replay: the actions do not depend on the policy, so the environment is
         walked first and the navigator then decides all steps in one `decide_sequence` call (the same
-        decisions, batched over time)."""
+        decisions, batched over time). With `contrast` the same inputs are decided a second time
+        under those instructions."""
         obs = env.reset(episodes)
         b = len(episodes)
         seen: list[BatchObservation] = []
@@ -261,11 +270,26 @@ class NavigatorAgent:
             seen_pano, seen_cand, seen_prev = (apply_masks(x, feature_masks) for x in (pano, cand, prev))
         else:
             seen_pano, seen_cand, seen_prev = pano, cand, prev
-        logits, _ = self.policy.decide_sequence(instruction, seen_pano, seen_cand, mask, seen_prev)
-        logp = torch.log_softmax(logits, 2)
+        seed = int(torch.randint(0, 2**62, (1,))) if contrast is not None else None
+
+        def decide(words: EncodedInstruction) -> torch.Tensor:
+            """log pi [B, T, K]; with `contrast`, each call draws the same dropout masks (the shapes past
+            the instruction encoder do not depend on the words), so the two passes differ by the words alone."""
+            if seed is None:
+                logits = self.policy.decide_sequence(words, seen_pano, seen_cand, mask, seen_prev)[0]
+                return torch.log_softmax(logits, 2)
+            cuda = [self.device.index or 0] if self.device.type == "cuda" else []
+            with torch.random.fork_rng(devices=cuda):
+                torch.manual_seed(seed)
+                logits = self.policy.decide_sequence(words, seen_pano, seen_cand, mask, seen_prev)[0]
+            return torch.log_softmax(logits, 2)
+
+        logp = decide(instruction)
         taken = logp.gather(2, act_t[:, :, None]).squeeze(2)  # [B, T]
         entropy = -(logp.exp() * logp.masked_fill(~mask, 0)).sum(2)
         out = Rollout()
+        if contrast is not None:
+            out.contrast_log_prob = decide(self.encode(contrast)).gather(2, act_t[:, :, None]).squeeze(2)
         for i in range(steps):
             out.log_prob.append(taken[:, i])
             out.target_nll.append(-taken[:, i])

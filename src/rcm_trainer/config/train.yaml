@@ -60,6 +60,7 @@ supervised:
   turn_dropout: 0.0
   turn_dropout_end: -1.0
   open_step_weight: 0.0
+  names_contrast: 0.0
 rl:
   iterations: 200
   lr: 0.0001

@@ -137,6 +137,10 @@ class SupervisedConfig:
     # > 0: under teacher forcing, the decisions the turn words leave open (turn_choices.py) weigh
     # 1 + this in the loss (supervised.py; a deviation)
     open_step_weight: float = 0.0
+    # > 0: under teacher forcing the loss adds this times the names contrast, softplus of minus the
+    # log-likelihood ratio of the reference walk under its instruction against the instruction with its
+    # names swapped (supervised.py; a deviation)
+    names_contrast: float = 0.0
 
 
 @dataclass
@@ -285,6 +289,8 @@ def check_ranges(cfg: TrainConfig) -> TrainConfig:
                          f"got {cfg.supervised.turn_dropout_end}")
     if not 0.0 <= cfg.supervised.open_step_weight <= 100.0:
         raise ValueError(f"supervised.open_step_weight must be in [0, 100], got {cfg.supervised.open_step_weight}")
+    if not 0.0 <= cfg.supervised.names_contrast <= 100.0:
+        raise ValueError(f"supervised.names_contrast must be in [0, 100], got {cfg.supervised.names_contrast}")
     if cfg.critic.select not in CRITIC_SELECT:
         raise ValueError(f"critic.select must be one of {', '.join(CRITIC_SELECT)}, got {cfg.critic.select!r}")
     for key in ("critic", "supervised"):

@@ -20,7 +20,6 @@ A navigator whose own-instruction SR is not clearly above its other-path SR is n
 from __future__ import annotations
 
 import copy
-import functools
 import re
 from collections import defaultdict
 from collections.abc import Callable
@@ -33,7 +32,7 @@ from rcm_core.metrics import evaluate, parse_results
 from rcm_core.model import Navigator
 
 from .context import Context
-from .word_classes import LEFT_RIGHT, NAME, NAME_KINDS
+from .word_classes import LEFT_RIGHT, swap_names
 
 Walker = Callable[[PanoramicEnv, list[Episode]], list[dict]]
 
@@ -53,22 +52,6 @@ def other_path_instructions(episodes: list[Episode], rng: np.random.Generator) -
 
 
 MIRROR = {"left": "right", "right": "left"}
-
-
-@functools.cache
-def _replacements(meant: frozenset[tuple[str, str]]) -> tuple[str, ...]:
-    """Names of the kind `meant` names (a room where it names a room) that name none of `meant`."""
-    kind = sorted(meant)[-1][0]  # "room" sorts after "object": a name that is both is swapped as a room
-    return tuple(sorted(n for n, k in NAME_KINDS.items() if not k & meant and any(x[0] == kind for x in k)))
-
-
-def swap_names(text: str, rng: np.random.Generator) -> str:
-    """`text` with each room or object name replaced by a random name of the same kind (room / object)
-    that names none of the things the original names."""
-    def other(m: re.Match) -> str:
-        pool = _replacements(NAME_KINDS[m.group(0).lower()])
-        return pool[int(rng.integers(len(pool)))]
-    return NAME.sub(other, text)
 
 
 def swapped_names(episodes: list[Episode], rng: np.random.Generator) -> list[Episode]:

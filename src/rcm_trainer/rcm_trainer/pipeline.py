@@ -56,7 +56,8 @@ MACHINE_KEYS = ("data", "out", "seed", "device", "threads", "precision", "progre
 # Keys added after seeds were recorded, with the value that was the behaviour before them: left out of
 # the record while they hold it, so earlier summaries (results/v12/) still match what they trained.
 ADDED_KEYS: dict[str, dict[str, object]] = {"common": {"vocabulary": ""},
-                                             "critic": {"select": "perplexity", "select_split": "val_seen"}}
+                                             "critic": {"select": "perplexity", "select_split": "val_seen"},
+                                             "supervised": {"names_contrast": 0.0}}
 
 
 def trained_config(cfg: TrainConfig) -> dict:

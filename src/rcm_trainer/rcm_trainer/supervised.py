@@ -28,6 +28,16 @@ end value), so that a navigator first made to read the names can learn the turns
 turn words leave open (`turn_choices`: another path of the split's shape from the same start, with the
 same turn words, parts from the reference there) weigh 1 + w in the loss, the others 1, and the loss
 is the weighted mean. Those are the decisions only the names can settle.
+
+`names_contrast` lambda > 0 (a deviation, off by default): under teacher forcing the same walk is also
+decided with every room and object name of its instruction swapped (`word_classes.swap_names`, the
+language-use check's swap), and the loss adds lambda * mean_b softplus(-r_b), with
+r_b = sum_t log pi(a*_t | s_t, X_b) - log pi(a*_t | s_t, X'_b) the log-likelihood ratio of the reference
+walk under its instruction X_b against the names-swapped X'_b, over the episodes whose instruction has
+a name. That is -log of the posterior of X_b among {X_b, X'_b} given the walk (a listener's choice
+between the two): the navigator's own likelihood must tell the right names from wrong ones. Both passes
+draw the same dropout masks past the instruction encoder, so the term's gradient comes only through
+what the navigator reads of the names: where it ignores them, r_b = 0 and the two passes' gradients cancel.
 """
 
 from __future__ import annotations
@@ -37,6 +47,7 @@ from dataclasses import replace
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from rcm_core.dataset import Episode
 from rcm_core.env_dropout import channel_masks
 from rcm_core.model import Navigator
@@ -45,7 +56,7 @@ from rcm_core.rollout import NavigatorAgent
 from .config import SupervisedConfig
 from .context import Context, FitResult, batches, fit
 from .turn_choices import OpenDecisions
-from .word_classes import without_turns
+from .word_classes import swap_names, without_turns
 
 FEEDBACK = ("teacher", "sample", "mixed")
 
@@ -53,26 +64,45 @@ FEEDBACK = ("teacher", "sample", "mixed")
 def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback: str = "teacher",
             generator: torch.Generator | None = None, student_weight: float = 0.5, env_dropout: float = 0.0,
             mask_rng: np.random.Generator | None = None, open_steps: OpenDecisions | None = None,
-            open_step_weight: float = 0.0) -> torch.Tensor:
+            open_step_weight: float = 0.0, names_contrast: float = 0.0,
+            swap_rng: np.random.Generator | None = None, info: dict | None = None) -> torch.Tensor:
     """The stage's loss on one batch. With `open_steps` and `open_step_weight` > 0, the teacher-forced
-    decisions it reports open weigh 1 + open_step_weight (the weighted mean over decisions)."""
+    decisions it reports open weigh 1 + open_step_weight (the weighted mean over decisions). With
+    `names_contrast` > 0 the teacher-forced loss adds the names contrast (the module's docstring); its
+    value and the mean log-likelihood ratio r_b go into `info` when given."""
     if feedback not in FEEDBACK:
         raise ValueError(f"supervised.feedback {feedback!r} is not one of {FEEDBACK}")
     if feedback == "mixed":
         return (sl_loss(agent, ctx, batch, "teacher", env_dropout=env_dropout, mask_rng=mask_rng,
-                        open_steps=open_steps, open_step_weight=open_step_weight)
+                        open_steps=open_steps, open_step_weight=open_step_weight, names_contrast=names_contrast,
+                        swap_rng=swap_rng, info=info)
                 + student_weight * sl_loss(agent, ctx, batch, "sample", generator, env_dropout=env_dropout,
                                            mask_rng=mask_rng))
     masks = None
     if env_dropout > 0:
         masks = channel_masks(len(batch), ctx.dataset.feature_dim, env_dropout,
                               mask_rng if mask_rng is not None else np.random.default_rng()).to(ctx.device)
-    ro = agent.rollout(ctx.env, batch, feedback, generator=generator, feature_masks=masks)
-    mask = ro.active_mask().to(ctx.device)  # [T, B]
+    contrast = None
+    if feedback == "teacher" and names_contrast > 0:
+        rng = swap_rng if swap_rng is not None else np.random.default_rng()
+        contrast = [swap_names(e.instruction, rng) for e in batch]
+    ro = agent.rollout(ctx.env, batch, feedback, generator=generator, feature_masks=masks, contrast=contrast)
+    active = ro.active_mask().to(ctx.device)  # [T, B]
+    mask = active
     if feedback == "teacher" and open_steps is not None and open_step_weight > 0:
         opened = torch.from_numpy(open_steps.mask(batch, mask.shape[0])).to(mask)
         mask = mask * (1 + open_step_weight * opened)
-    return (torch.stack(ro.target_nll) * mask).sum() / mask.sum()
+    loss = (torch.stack(ro.target_nll) * mask).sum() / mask.sum()
+    if contrast is None:
+        return loss
+    named = torch.tensor([x != e.instruction for x, e in zip(contrast, batch)], device=ctx.device)
+    if not named.any():
+        return loss
+    ratio = ((torch.stack(ro.log_prob, 1) - ro.contrast_log_prob) * active.T).sum(1)[named]  # r_b
+    term = F.softplus(-ratio).mean()
+    if info is not None:
+        info.update({"names_contrast": float(term.detach()), "names_log_ratio": float(ratio.detach().mean())})
+    return loss + names_contrast * term
 
 
 def drop_batch_turns(batch: list[Episode], p: float, rng: np.random.Generator) -> list[Episode]:
@@ -111,18 +141,24 @@ def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Epi
     gen = torch.Generator().manual_seed(ctx.cfg.common.seed)
     mask_rng = ctx.rng(stage + "/env_dropout")
     open_steps = OpenDecisions(ctx.dataset) if cfg.open_step_weight > 0 else None
+    swap_rng = ctx.rng(stage + "/names_contrast") if cfg.names_contrast > 0 else None
 
     def phase(name: str, lr: float, iterations: int, it, turn_p: Callable[[int], float]) -> FitResult:
         def batch(i: int) -> list[Episode]:
             b = next(it)
             return drop_batch_turns(b, turn_p(i), turns_rng) if turns_rng is not None else b
 
-        return fit(ctx, name, model, lr, iterations, cfg.patience,
-                   lambda i: (sl_loss(agent, ctx, batch(i), cfg.feedback, gen, cfg.student_weight, cfg.env_dropout,
-                                      mask_rng, open_steps, cfg.open_step_weight), {}),
+        def step(i: int) -> tuple[torch.Tensor, dict]:
+            info: dict = {}
+            loss = sl_loss(agent, ctx, batch(i), cfg.feedback, gen, cfg.student_weight, cfg.env_dropout, mask_rng,
+                           open_steps, cfg.open_step_weight, cfg.names_contrast, swap_rng, info)
+            return loss, info
+
+        return fit(ctx, name, model, lr, iterations, cfg.patience, step,
                    lambda: selection_score(ctx, model), "spl", weight_decay=cfg.weight_decay,
                    streams={"batches": it, "feedback": gen, "env_dropout": mask_rng,
-                            **({"turn_dropout": turns_rng} if turns_rng is not None else {})})
+                            **({"turn_dropout": turns_rng} if turns_rng is not None else {}),
+                            **({"names_contrast": swap_rng} if swap_rng is not None else {})})
 
     if not 0.0 < cfg.anneal_factor <= 1.0:
         raise ValueError(f"supervised.anneal_factor {cfg.anneal_factor} must be in (0, 1]")

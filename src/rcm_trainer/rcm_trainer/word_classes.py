@@ -6,8 +6,10 @@ the turns so that the names must carry those episodes.
 
 from __future__ import annotations
 
+import functools
 import re
 
+import numpy as np
 from rcm_world.lexicon import name_kinds
 
 NAME_KINDS = name_kinds()
@@ -23,3 +25,19 @@ _SPACES = re.compile(r"\s+")
 def without_turns(text: str) -> str:
     """`text` with every turn word removed ("turn left at the sofa" -> "turn at the sofa")."""
     return _SPACES.sub(" ", TURN.sub("", text)).strip()
+
+
+@functools.cache
+def _replacements(meant: frozenset[tuple[str, str]]) -> tuple[str, ...]:
+    """Names of the kind `meant` names (a room where it names a room) that name none of `meant`."""
+    kind = sorted(meant)[-1][0]  # "room" sorts after "object": a name that is both is swapped as a room
+    return tuple(sorted(n for n, k in NAME_KINDS.items() if not k & meant and any(x[0] == kind for x in k)))
+
+
+def swap_names(text: str, rng: np.random.Generator) -> str:
+    """`text` with each room or object name replaced by a random name of the same kind (room / object)
+    that names none of the things the original names."""
+    def other(m: re.Match) -> str:
+        pool = _replacements(NAME_KINDS[m.group(0).lower()])
+        return pool[int(rng.integers(len(pool)))]
+    return NAME.sub(other, text)
