@@ -397,6 +397,41 @@ def test_a_loaded_critic_is_frozen_and_speaks_augmentation_without_dropout(tiny_
     assert training_mode.training  # the caller's mode is given back
 
 
+def test_augmentation_is_read_back_from_its_cache_only_for_the_same_speech(tiny_world: Path, tiny_models: dict,
+                                                                            tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """A resumed `rcm_train supervised --critic` or `rl --augment` reads the spoken episodes back instead
+    of speaking for minutes again; another speaker, other settings or a broken file speak anew."""
+    from rcm_core.critic import MatchingCritic
+    from rcm_trainer.augment import speech
+    from rcm_trainer.context import Context
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "augment.paths_per_house=3"))
+    critic = ctx.load_critic(tiny_models["critic"])
+    cache = tmp_path / "augment.cache.json"
+    spoken, earlier = speech(ctx, critic, cache=cache)
+    assert spoken and earlier == 0.0 and cache.exists()
+    real = MatchingCritic.generate
+    calls: list[int] = []
+
+    def counting(self, *args, **kwargs):
+        calls.append(1)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(MatchingCritic, "generate", counting)
+    again, earlier = speech(ctx, critic, cache=cache)
+    assert again == spoken and earlier > 0.0 and not calls  # read back, with the seconds speaking took
+    other = ctx.new_critic().eval()  # another speaker: spoken anew
+    assert speech(ctx, other, cache=cache)[1] == 0.0 and calls
+    calls.clear()
+    more = Context.create(small_config(tiny_world, tmp_path, "augment.paths_per_house=2"))
+    assert speech(more, other, cache=cache)[1] == 0.0 and calls  # other settings: spoken anew
+    calls.clear()
+    cache.write_text("{not json")
+    assert speech(more, other, cache=cache)[1] == 0.0 and calls  # a broken file: spoken over
+    assert speech(more, other, cache=cache)[1] > 0.0
+
+
 def test_stages_train_on_the_tiny_world(tiny_world: Path, tmp_path: Path) -> None:
     from rcm_trainer.augment import augmented_episodes
     from rcm_trainer.context import Context

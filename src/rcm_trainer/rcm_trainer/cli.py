@@ -167,9 +167,10 @@ def _run(args: argparse.Namespace, cfg) -> int:
         ctx.save(args.save, "critic", critic, info)
         print(json.dumps(info))
     elif args.command == "supervised":
-        from .augment import augmented_episodes
+        from .augment import AUGMENT_CACHE, augmented_episodes
         from .supervised import train_supervised
-        extra = augmented_episodes(ctx, ctx.load_critic(args.critic)) if args.critic else []
+        extra = (augmented_episodes(ctx, ctx.load_critic(args.critic), cache=ctx.out / AUGMENT_CACHE)
+                 if args.critic else [])
         model = ctx.new_navigator(cross_modal=args.policy == "rcm")
         result = train_supervised(ctx, model, "supervised", extra)
         ctx.save(args.save, "navigator", model, {"best_spl": result.best_score})
@@ -180,8 +181,8 @@ def _run(args: argparse.Namespace, cfg) -> int:
         critic = ctx.load_critic(args.critic)
         extra = None
         if args.augment:
-            from .augment import augmented_episodes
-            extra = augmented_episodes(ctx, critic)
+            from .augment import AUGMENT_CACHE, augmented_episodes
+            extra = augmented_episodes(ctx, critic, cache=ctx.out / AUGMENT_CACHE)
         result = train_rl(ctx, model, critic, "rl", extra)
         ctx.save(args.save, "navigator", model, {"best_spl": result.best_score})
         print(json.dumps({"best_spl": result.best_score, "iterations": result.iterations}))

@@ -26,7 +26,7 @@ from rcm_core.metrics import evaluate, parse_results
 from rcm_world.baselines import run_random_walker
 
 from . import stage_log
-from .augment import augmented_episodes
+from .augment import AUGMENT_CACHE, speech
 from .beam_eval import beam_search
 from .config import TrainConfig
 from .context import Context, FitResult
@@ -136,7 +136,8 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
         ctx.save(critic_path, "critic", critic, {"stage": "critic", "seed": seed,
                                                  "seconds": timings["critic pre-training"],
                                                  "critic_info": info["critic"]})
-    aug = timed("speaker augmentation", lambda: augmented_episodes(ctx, critic))
+    aug, _ = timed("speaker augmentation", lambda: speech(ctx, critic, cache=ctx.out / AUGMENT_CACHE),
+                   lambda out: out[1])
     info["augment"] = {"instructions": len(aug), "examples": [e.instruction for e in aug[:3]]}
 
     def sl(name: str, cross_modal: bool, extra):
