@@ -51,6 +51,17 @@ def test_profile_of_a_trained_navigator_is_well_formed(trained) -> None:
     assert sum(f["decisions"] for f in split.values()) == sum(f["decisions"] for f in prof["by_kind"].values())
     assert split["open"]["decisions"] > 0  # the tiny world's paths leave some decisions to the names
     assert all(0.0 <= f[k] <= 1.0 for f in split.values() for k in ("p_own", "p_other_path", "p_names_swapped"))
+    # the names listener: r summed over each episode's decisions, from the same passes
+    listener = prof["names_listener"]
+    assert listener["episodes"] == len(ctx.dataset.splits["train"])  # every tiny instruction names something
+    from rcm_trainer.language_use import swapped_names
+    with torch.no_grad():
+        swapped = NavigatorAgent(model, ctx.vocab).rollout(
+            ctx.env, swapped_names(ctx.dataset.splits["train"], np.random.default_rng(0)), "teacher")
+    r = ((torch.stack(swapped.target_nll) - torch.stack(ro.target_nll)) * ro.active_mask()).sum(0)
+    assert listener["mean_r"] == pytest.approx(float(r.mean()), abs=1e-3)
+    assert listener["right"] == pytest.approx(float((r > 0).float().mean()), abs=1e-6)
+    assert 0.0 <= listener["right_no_vision"] <= 1.0
 
 
 def test_attention_without_textual_keys_is_uniform_and_blind_scoring_ignores_the_words(trained) -> None:
@@ -72,6 +83,8 @@ def test_attention_without_textual_keys_is_uniform_and_blind_scoring_ignores_the
         assert f["p_other_path"] == pytest.approx(f["p_own"], abs=1e-5)
     for f in prof["open_decisions"].values():
         assert f["p_names_swapped"] == pytest.approx(f["p_own"], abs=1e-5)
+    assert prof["names_listener"]["mean_r"] == pytest.approx(0.0, abs=1e-4)  # blind to the words: r = 0
+    assert prof["names_listener"]["mean_r_no_vision"] == pytest.approx(0.0, abs=1e-4)
 
 
 def test_decision_kinds_cover_every_teacher_decision_once(trained) -> None:

@@ -16,7 +16,12 @@ the reference path of each episode (teacher forcing, no dropout), at decision t:
   `swapped_names`) over the decisions that the turn words leave open (`turn_choices`: another path of
   the split's shape from the same start, with the same turn words, parts from the reference there)
   and over the others (`settled`). A navigator that reads the names has `p_own` above
-  `p_names_swapped` at the open ones.
+  `p_names_swapped` at the open ones;
+- `names_listener`: over the episodes whose instruction names something, r, the reference walk's
+  log-likelihood ratio with its own names against the names swapped (what `supervised.names_contrast`
+  trains), its mean and the share of episodes with r > 0, with vision and with every image feature
+  zeroed. A navigator that checks the names against what it sees has r > 0 with vision and about 0
+  without; one whose r stays without vision tells swapped instructions from real ones by their words.
 A navigator that follows its instruction has `p_own` well above `p_other_path` at every step, not
 only the first.
 """
@@ -100,8 +105,9 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
         p_other, active_other, _, _ = _teacher_pass(
             agent, dataset, other_path_instructions(episodes, np.random.default_rng(seed)), max_steps)
         p_blind, _, _, _ = _teacher_pass(agent, without_vision(dataset), episodes, max_steps)
-        p_names, _, _, _ = _teacher_pass(
-            agent, dataset, swapped_names(episodes, np.random.default_rng(seed)), max_steps)
+        swapped = swapped_names(episodes, np.random.default_rng(seed))
+        p_names, _, _, _ = _teacher_pass(agent, dataset, swapped, max_steps)
+        p_names_blind, _, _, _ = _teacher_pass(agent, without_vision(dataset), swapped, max_steps)
     finally:
         model.train(was_training)
     steps = min(steps, len(active))
@@ -132,6 +138,7 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
                                     "p_other_path": float(p_other[sel].mean()),
                                     "p_names_swapped": float(p_names[sel].mean())}
     n = min(len(kinds), len(p_own))
+    p_own_all = p_own
     kinds, p_own, p_other = kinds[:n], p_own[:n], p_other[:n]
     by_kind = {}
     for name, k in KINDS.items():
@@ -142,6 +149,16 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
                                              "p_other_path": float(p_other[rows][sel].mean())}
     out["by_kind"] = by_kind
     out["open_decisions"] = open_decisions
+    named = np.array([x.instruction != e.instruction for x, e in zip(swapped, episodes)])
+    if named.any():
+        def ratios(own: np.ndarray, other: np.ndarray) -> np.ndarray:
+            logs = np.log(np.clip(own, 1e-30, None)) - np.log(np.clip(other, 1e-30, None))
+            return (logs * active).sum(0)[named]  # [episodes with a name]
+
+        seen, blind = ratios(p_own_all, p_names), ratios(p_blind, p_names_blind)
+        out["names_listener"] = {"episodes": int(named.sum()), "mean_r": float(seen.mean()),
+                                 "right": float((seen > 0).mean()), "mean_r_no_vision": float(blind.mean()),
+                                 "right_no_vision": float((blind > 0).mean())}
     return out
 
 
@@ -166,4 +183,9 @@ def format_profile(profile: dict) -> str:
         for name, f in profile["open_decisions"].items():
             lines.append(f"  {name:<15} {f['p_own']:.2f} / {f['p_other_path']:.2f} / {f['p_names_swapped']:.2f}"
                          f"  ({f['decisions']})")
+    if profile.get("names_listener"):
+        f = profile["names_listener"]
+        lines.append(f"own names against swapped ones, the walk's log-likelihood ratio r over {f['episodes']} "
+                     f"episodes: mean {f['mean_r']:.2f}, r > 0 in {100 * f['right']:.0f} %; without vision "
+                     f"{f['mean_r_no_vision']:.2f}, {100 * f['right_no_vision']:.0f} %")
     return "\n".join(lines)
