@@ -39,6 +39,22 @@ def test_the_contrast_pass_differs_from_the_own_pass_only_by_the_words(tiny_worl
         agent.rollout(ctx.env, batch, "teacher", contrast=swapped[:3])
 
 
+def test_a_given_number_of_names_is_swapped_and_the_rest_kept(tiny_world: Path) -> None:
+    from rcm_core.dataset import R2RDataset
+    from rcm_trainer.word_classes import NAME, swap_names
+
+    texts = [e.instruction for e in R2RDataset(tiny_world, ("train",)).splits["train"][:40]]
+    for text in texts:
+        names = [m.lower() for m in NAME.findall(text)]
+        assert len(names) >= 2, text
+        for count, changed in ((1, 1), (2, 2), (0, len(names)), (99, len(names))):
+            rng = np.random.default_rng(len(text))
+            out = [m.lower() for m in NAME.findall(swap_names(text, rng, count))]
+            # a replacement is a name of another thing, so each swapped slot differs from its original
+            assert len(out) == len(names) and sum(a != b for a, b in zip(names, out)) == changed, (text, count)
+    assert swap_names(texts[0], np.random.default_rng(3)) == swap_names(texts[0], np.random.default_rng(3), 0)
+
+
 def test_sl_loss_adds_the_listener_term_on_the_log_likelihood_ratio(tiny_world: Path, tmp_path: Path) -> None:
     from rcm_trainer.context import Context
     from rcm_trainer.supervised import sl_loss

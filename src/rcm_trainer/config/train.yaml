@@ -61,6 +61,7 @@ supervised:
   turn_dropout_end: -1.0
   open_step_weight: 0.0
   names_contrast: 0.0
+  names_contrast_swaps: 0
 rl:
   iterations: 200
   lr: 0.0001

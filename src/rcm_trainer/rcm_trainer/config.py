@@ -141,6 +141,7 @@ class SupervisedConfig:
     # log-likelihood ratio of the reference walk under its instruction against the instruction with its
     # names swapped (supervised.py; a deviation)
     names_contrast: float = 0.0
+    names_contrast_swaps: int = 0  # > 0: the contrast swaps only this many names, drawn at random; 0 = all
 
 
 @dataclass
@@ -291,6 +292,9 @@ def check_ranges(cfg: TrainConfig) -> TrainConfig:
         raise ValueError(f"supervised.open_step_weight must be in [0, 100], got {cfg.supervised.open_step_weight}")
     if not 0.0 <= cfg.supervised.names_contrast <= 100.0:
         raise ValueError(f"supervised.names_contrast must be in [0, 100], got {cfg.supervised.names_contrast}")
+    if not 0 <= cfg.supervised.names_contrast_swaps <= 100:
+        raise ValueError(f"supervised.names_contrast_swaps must be in [0, 100], got "
+                         f"{cfg.supervised.names_contrast_swaps}")
     if cfg.critic.select not in CRITIC_SELECT:
         raise ValueError(f"critic.select must be one of {', '.join(CRITIC_SELECT)}, got {cfg.critic.select!r}")
     for key in ("critic", "supervised"):

@@ -57,7 +57,7 @@ MACHINE_KEYS = ("data", "out", "seed", "device", "threads", "precision", "progre
 # the record while they hold it, so earlier summaries (results/v12/) still match what they trained.
 ADDED_KEYS: dict[str, dict[str, object]] = {"common": {"vocabulary": ""},
                                              "critic": {"select": "perplexity", "select_split": "val_seen"},
-                                             "supervised": {"names_contrast": 0.0}}
+                                             "supervised": {"names_contrast": 0.0, "names_contrast_swaps": 0}}
 
 
 def trained_config(cfg: TrainConfig) -> dict:

@@ -38,6 +38,8 @@ a name. That is -log of the posterior of X_b among {X_b, X'_b} given the walk (a
 between the two): the navigator's own likelihood must tell the right names from wrong ones. Both passes
 draw the same dropout masks past the instruction encoder, so the term's gradient comes only through
 what the navigator reads of the names: where it ignores them, r_b = 0 and the two passes' gradients cancel.
+`names_contrast_swaps` k > 0 swaps only k of the instruction's names, drawn at random: one wrong name
+in a sentence is hard to tell from the words alone, so the walk's views must tell it.
 """
 
 from __future__ import annotations
@@ -65,7 +67,8 @@ def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback:
             generator: torch.Generator | None = None, student_weight: float = 0.5, env_dropout: float = 0.0,
             mask_rng: np.random.Generator | None = None, open_steps: OpenDecisions | None = None,
             open_step_weight: float = 0.0, names_contrast: float = 0.0,
-            swap_rng: np.random.Generator | None = None, info: dict | None = None) -> torch.Tensor:
+            swap_rng: np.random.Generator | None = None, info: dict | None = None,
+            names_swaps: int = 0) -> torch.Tensor:
     """The stage's loss on one batch. With `open_steps` and `open_step_weight` > 0, the teacher-forced
     decisions it reports open weigh 1 + open_step_weight (the weighted mean over decisions). With
     `names_contrast` > 0 the teacher-forced loss adds the names contrast (the module's docstring); its
@@ -75,7 +78,7 @@ def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback:
     if feedback == "mixed":
         return (sl_loss(agent, ctx, batch, "teacher", env_dropout=env_dropout, mask_rng=mask_rng,
                         open_steps=open_steps, open_step_weight=open_step_weight, names_contrast=names_contrast,
-                        swap_rng=swap_rng, info=info)
+                        swap_rng=swap_rng, info=info, names_swaps=names_swaps)
                 + student_weight * sl_loss(agent, ctx, batch, "sample", generator, env_dropout=env_dropout,
                                            mask_rng=mask_rng))
     masks = None
@@ -85,7 +88,7 @@ def sl_loss(agent: NavigatorAgent, ctx: Context, batch: list[Episode], feedback:
     contrast = None
     if feedback == "teacher" and names_contrast > 0:
         rng = swap_rng if swap_rng is not None else np.random.default_rng()
-        contrast = [swap_names(e.instruction, rng) for e in batch]
+        contrast = [swap_names(e.instruction, rng, names_swaps) for e in batch]
     ro = agent.rollout(ctx.env, batch, feedback, generator=generator, feature_masks=masks, contrast=contrast)
     active = ro.active_mask().to(ctx.device)  # [T, B]
     mask = active
@@ -151,7 +154,8 @@ def train_supervised(ctx: Context, model: Navigator, stage: str, extra: list[Epi
         def step(i: int) -> tuple[torch.Tensor, dict]:
             info: dict = {}
             loss = sl_loss(agent, ctx, batch(i), cfg.feedback, gen, cfg.student_weight, cfg.env_dropout, mask_rng,
-                           open_steps, cfg.open_step_weight, cfg.names_contrast, swap_rng, info)
+                           open_steps, cfg.open_step_weight, cfg.names_contrast, swap_rng, info,
+                           cfg.names_contrast_swaps)
             return loss, info
 
         return fit(ctx, name, model, lr, iterations, cfg.patience, step,

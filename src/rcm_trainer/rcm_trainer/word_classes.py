@@ -7,6 +7,7 @@ the turns so that the names must carry those episodes.
 from __future__ import annotations
 
 import functools
+import itertools
 import re
 
 import numpy as np
@@ -34,10 +35,19 @@ def _replacements(meant: frozenset[tuple[str, str]]) -> tuple[str, ...]:
     return tuple(sorted(n for n, k in NAME_KINDS.items() if not k & meant and any(x[0] == kind for x in k)))
 
 
-def swap_names(text: str, rng: np.random.Generator) -> str:
+def swap_names(text: str, rng: np.random.Generator, count: int = 0) -> str:
     """`text` with each room or object name replaced by a random name of the same kind (room / object)
-    that names none of the things the original names."""
+    that names none of the things the original names; with `count` > 0 only that many of its names,
+    drawn at random, the others kept."""
+    picked = None
+    if count > 0:
+        found = len(NAME.findall(text))
+        picked = set(rng.choice(found, min(count, found), replace=False).tolist()) if found else set()
+    order = itertools.count()  # the match's index in the text
+
     def other(m: re.Match) -> str:
+        if picked is not None and next(order) not in picked:
+            return m.group(0)
         pool = _replacements(NAME_KINDS[m.group(0).lower()])
         return pool[int(rng.integers(len(pool)))]
     return NAME.sub(other, text)
