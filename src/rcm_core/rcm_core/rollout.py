@@ -275,12 +275,10 @@ class NavigatorAgent:
         def decide(words: EncodedInstruction) -> torch.Tensor:
             """log pi [B, T, K]; with `contrast`, each call draws the same dropout masks (the shapes past
             the instruction encoder do not depend on the words), so the two passes differ by the words alone."""
-            if seed is None:
-                logits = self.policy.decide_sequence(words, seen_pano, seen_cand, mask, seen_prev)[0]
-                return torch.log_softmax(logits, 2)
             cuda = [self.device.index or 0] if self.device.type == "cuda" else []
-            with torch.random.fork_rng(devices=cuda):
-                torch.manual_seed(seed)
+            with torch.random.fork_rng(devices=cuda, enabled=seed is not None):
+                if seed is not None:
+                    torch.manual_seed(seed)
                 logits = self.policy.decide_sequence(words, seen_pano, seen_cand, mask, seen_prev)[0]
             return torch.log_softmax(logits, 2)
 

@@ -104,10 +104,11 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
         p_own, active, att, word_mask = _teacher_pass(agent, dataset, episodes, max_steps)
         p_other, active_other, _, _ = _teacher_pass(
             agent, dataset, other_path_instructions(episodes, np.random.default_rng(seed)), max_steps)
-        p_blind, _, _, _ = _teacher_pass(agent, without_vision(dataset), episodes, max_steps)
+        blind_data = without_vision(dataset)  # built once for both blind passes
+        p_blind, _, _, _ = _teacher_pass(agent, blind_data, episodes, max_steps)
         swapped = swapped_names(episodes, np.random.default_rng(seed))
         p_names, _, _, _ = _teacher_pass(agent, dataset, swapped, max_steps)
-        p_names_blind, _, _, _ = _teacher_pass(agent, without_vision(dataset), swapped, max_steps)
+        p_names_blind, _, _, _ = _teacher_pass(agent, blind_data, swapped, max_steps)
     finally:
         model.train(was_training)
     steps = min(steps, len(active))
@@ -137,8 +138,17 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
             open_decisions[name] = {"decisions": int(sel.sum()), "p_own": float(p_own[sel].mean()),
                                     "p_other_path": float(p_other[sel].mean()),
                                     "p_names_swapped": float(p_names[sel].mean())}
+    named = np.array([x.instruction != e.instruction for x, e in zip(swapped, episodes)])
+    if named.any():
+        def ratios(own: np.ndarray, other: np.ndarray) -> np.ndarray:
+            logs = np.log(np.clip(own, 1e-30, None)) - np.log(np.clip(other, 1e-30, None))
+            return (logs * active).sum(0)[named]  # [episodes with a name]
+
+        seen, blind = ratios(p_own, p_names), ratios(p_blind, p_names_blind)
+        out["names_listener"] = {"episodes": int(named.sum()), "mean_r": float(seen.mean()),
+                                 "right": float((seen > 0).mean()), "mean_r_no_vision": float(blind.mean()),
+                                 "right_no_vision": float((blind > 0).mean())}
     n = min(len(kinds), len(p_own))
-    p_own_all = p_own
     kinds, p_own, p_other = kinds[:n], p_own[:n], p_other[:n]
     by_kind = {}
     for name, k in KINDS.items():
@@ -149,16 +159,6 @@ def reading_profile(model: Navigator, vocab: Vocabulary, dataset: R2RDataset, ep
                                              "p_other_path": float(p_other[rows][sel].mean())}
     out["by_kind"] = by_kind
     out["open_decisions"] = open_decisions
-    named = np.array([x.instruction != e.instruction for x, e in zip(swapped, episodes)])
-    if named.any():
-        def ratios(own: np.ndarray, other: np.ndarray) -> np.ndarray:
-            logs = np.log(np.clip(own, 1e-30, None)) - np.log(np.clip(other, 1e-30, None))
-            return (logs * active).sum(0)[named]  # [episodes with a name]
-
-        seen, blind = ratios(p_own_all, p_names), ratios(p_blind, p_names_blind)
-        out["names_listener"] = {"episodes": int(named.sum()), "mean_r": float(seen.mean()),
-                                 "right": float((seen > 0).mean()), "mean_r_no_vision": float(blind.mean()),
-                                 "right_no_vision": float((blind > 0).mean())}
     return out
 
 
