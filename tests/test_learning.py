@@ -488,6 +488,37 @@ def test_the_rl_command_trains_on_speaker_augmented_paths_only_with_augment(
     assert seen[0] == 0 and 0 < seen[1] <= 2 * len(houses)  # up to augment.paths_per_house per training house
 
 
+def test_the_supervised_command_fine_tunes_a_navigator_from_init(
+        tiny_world: Path, tiny_models: dict, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """`rcm_train supervised --init N` starts from N's weights and architecture: its iteration-0
+    evaluation is N's own, a few small steps stay near N, and a missing --init is one readable line."""
+    from rcm_trainer.cli import main
+    from rcm_trainer.context import Context
+
+    nav = tiny_models["navigator"]
+    common = ["--data", str(tiny_world), "--set", "common.progress=false", "--set", "common.eval_every=2",
+              "--set", "supervised.iterations=2", "--set", "supervised.lr=1e-5", "--set", "common.ema_decay=0"]
+    out = tmp_path / "ft"
+    assert main(["supervised", "--policy", "seq2seq", "--init", str(nav), *common, "--out", str(out),
+                 "--save", str(out / "sl.pt")]) == 0
+    ctx = Context.create(small_config(tiny_world, tmp_path / "x"))
+    start, tuned, fresh = ctx.load_navigator(nav), ctx.load_navigator(out / "sl.pt"), ctx.new_navigator()
+    assert tuned.cfg == start.cfg and tuned.cfg.cross_modal  # --policy seq2seq does not rebuild it
+    first = json.loads((out / "supervised.log.jsonl").read_text().splitlines()[0])
+    own = ctx.evaluate_navigator(start, "val_unseen")[0]["spl"]
+    assert first["iteration"] == 0 and first["val_spl"] == pytest.approx(own)
+
+    def gap(a, b) -> float:
+        return max(float((p - q).abs().max()) for p, q in zip(a.state_dict().values(), b.state_dict().values()))
+
+    assert gap(tuned, start) < 1e-3 < gap(tuned, fresh)
+    missing = tmp_path / "none.pt"
+    argv = ["supervised", "--init", str(missing), *common, "--out", str(out), "--save", str(tmp_path / "y.pt")]
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and str(missing) in err and not (tmp_path / "y.pt").exists()
+
+
 def test_near_misses_fail_from_the_same_start_and_train_the_critic(tiny_world: Path, tmp_path: Path) -> None:
     from rcm_core.conventions import SUCCESS_DISTANCE
     from rcm_trainer.context import Context

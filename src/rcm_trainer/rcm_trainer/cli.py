@@ -2,7 +2,7 @@
 
     rcm_train pipeline --seeds 0 1 2 --results results     # the paper's tables, plots, findings
     rcm_train critic --save runs/x/critic.pt [--init C]     # stage by stage; --init: fine-tune a speaker
-    rcm_train supervised --policy rcm [--critic C] --save runs/x/sl.pt   # --critic: speaker augmentation
+    rcm_train supervised --policy rcm [--critic C] [--init N] --save runs/x/sl.pt   # --critic: speaker augmentation
     rcm_train rl --init runs/x/sl.pt --critic C [--augment] --save runs/x/rl.pt [--set rl.intrinsic=false]
     rcm_train sil --init runs/x/rl.pt --critic C --split train --save runs/x/sil.pt
     rcm_train evaluate --checkpoint runs/x/rl.pt --split val_unseen [--mode greedy|sample|beam --critic C]
@@ -66,6 +66,8 @@ def _parser() -> argparse.ArgumentParser:
     p = add("supervised", "supervised warm start")
     p.add_argument("--policy", choices=("rcm", "seq2seq"), default="rcm")
     p.add_argument("--critic", type=Path, help="critic checkpoint for speaker augmentation")
+    p.add_argument("--init", type=Path, help="fine-tune this navigator instead of training one from scratch "
+                                             "(its own architecture; --policy is then ignored)")
     p.add_argument("--save", type=Path, required=True)
     for name, help_ in (("rl", "REINFORCE with extrinsic + intrinsic reward"), ("sil", "self-supervised imitation")):
         p = add(name, help_)
@@ -171,7 +173,7 @@ def _run(args: argparse.Namespace, cfg) -> int:
         from .supervised import train_supervised
         extra = (augmented_episodes(ctx, ctx.load_critic(args.critic), cache=ctx.out / AUGMENT_CACHE)
                  if args.critic else [])
-        model = ctx.new_navigator(cross_modal=args.policy == "rcm")
+        model = ctx.load_navigator(args.init) if args.init else ctx.new_navigator(cross_modal=args.policy == "rcm")
         result = train_supervised(ctx, model, "supervised", extra)
         ctx.save(args.save, "navigator", model, {"best_spl": result.best_score})
         print(json.dumps({"best_spl": result.best_score, "iterations": result.iterations}))
