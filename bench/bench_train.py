@@ -1,4 +1,5 @@
-"""Benchmark of training throughput, in one run: episodes per second of the supervised stage, the RL
+"""Benchmark of training throughput, in one run: episodes per second of the supervised stage (also with
+supervised.names_contrast = 1, and its cost as a ratio to the plain stage), the RL
 stage (sampling, critic scores, loss, update) and greedy evaluation of val_unseen (the shipped
 navigator where its D fits, else an untrained one), at D = the default world's and
 D = 2048, in each precision; the achieved GFLOP/s as a fraction of this machine's fp32 and bf16
@@ -20,6 +21,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import torch
 from rcm_core.checkpoint import read_checkpoint
 from rcm_core.model import native_bf16
@@ -80,8 +82,10 @@ def bench(data: Path, out: Path, iterations: int, precision: str, batch: int) ->
     it = batches(ctx.dataset.splits["train"], batch, ctx.rng("bench"))
     gen = torch.Generator().manual_seed(0)
 
-    def sl_step() -> None:
-        loss = sl_loss(agent, ctx, next(it))
+    swap_rng = np.random.default_rng(0)
+
+    def sl_step(names_contrast: float = 0.0) -> None:
+        loss = sl_loss(agent, ctx, next(it), names_contrast=names_contrast, swap_rng=swap_rng)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -112,7 +116,8 @@ def bench(data: Path, out: Path, iterations: int, precision: str, batch: int) ->
 
     result = {"feature_dim": ctx.dataset.feature_dim, "precision": ctx.precision, "batch": batch,
               "eval_model": eval_model}
-    for name, step, episodes in (("supervised", sl_step, batch), ("rl", rl_step, batch),
+    for name, step, episodes in (("supervised", sl_step, batch),
+                                 ("supervised_names_contrast", lambda: sl_step(1.0), batch), ("rl", rl_step, batch),
                                  ("greedy_eval", eval_split, len(split))):
         seconds, gflop = _timed(step, iterations if name != "greedy_eval" else max(2, iterations // 2))
         result[name] = {"episodes_per_s": episodes / seconds, "seconds_median": seconds, "episodes": episodes,
@@ -164,7 +169,9 @@ def main() -> None:
             for precision in args.precisions:
                 run = bench(world, Path(tmp) / f"run{k}{precision}", args.iterations, precision, args.batch)
                 report["runs"].append(run)
-                for stage in ("supervised", "rl", "greedy_eval"):
+                run["names_contrast_cost"] = (run["supervised_names_contrast"]["seconds_median"]
+                                              / run["supervised"]["seconds_median"])
+                for stage in ("supervised", "supervised_names_contrast", "rl", "greedy_eval"):
                     r = run[stage]
                     r["fraction_of_fp32_matmul"] = r["achieved_gflops"] / rates["fp32"]["best"]
                     r["fraction_of_bf16_matmul"] = r["achieved_gflops"] / bf16_best if bf16_best else None
@@ -172,6 +179,8 @@ def main() -> None:
                           f"{r['achieved_gflops']:.0f} GFLOP/s = {100 * r['fraction_of_fp32_matmul']:.0f}% of fp32"
                           + (f" / {100 * r['fraction_of_bf16_matmul']:.0f}% of bf16" if bf16_best else "")
                           + " matmul", flush=True)
+                print(f"D={run['feature_dim']} {precision}: the names contrast costs {run['names_contrast_cost']:.2f}x "
+                      "a supervised iteration", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
     print(f"wrote {args.out}")

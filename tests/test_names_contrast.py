@@ -3,6 +3,7 @@ decided again with the instruction's names swapped, and the loss term built on t
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,11 +13,15 @@ import torch.nn.functional as F
 from conftest import small_config
 
 
-def test_the_contrast_pass_differs_from_the_own_pass_only_by_the_words(tiny_world: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("feedback", [False, True])
+def test_the_contrast_pass_differs_from_the_own_pass_only_by_the_words(feedback: bool, tiny_world: Path,
+                                                                       tmp_path: Path) -> None:
+    """Under dropout, the same words give the same log-probabilities in both passes: the shared walk
+    (or, with model.text_feedback, the whole walk decided twice) draws the same masks."""
     from rcm_trainer.context import Context
     from rcm_trainer.word_classes import NAME, swap_names
 
-    ctx = Context.create(small_config(tiny_world, tmp_path))
+    ctx = Context.create(small_config(tiny_world, tmp_path, f"model.text_feedback={str(feedback).lower()}"))
     model = ctx.new_navigator().train()  # dropout on: the two passes must draw the same masks
     agent = ctx.agent(model)
     batch = ctx.dataset.splits["train"][:8]
@@ -37,6 +42,37 @@ def test_the_contrast_pass_differs_from_the_own_pass_only_by_the_words(tiny_worl
         agent.rollout(ctx.env, batch, "greedy", contrast=swapped)
     with pytest.raises(ValueError, match="one instruction per episode"):
         agent.rollout(ctx.env, batch, "teacher", contrast=swapped[:3])
+
+
+@pytest.mark.parametrize("feedback", [False, True])
+def test_the_contrast_pass_is_a_teacher_walk_under_the_other_words(feedback: bool, tiny_world: Path,
+                                                                   tmp_path: Path) -> None:
+    """Without dropout the contrast pass, which shares the own pass's trajectory recurrence, gives the
+    log-probabilities and gradients of a teacher-forced walk of its own under the swapped words."""
+    from rcm_trainer.context import Context
+    from rcm_trainer.word_classes import swap_names
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, f"model.text_feedback={str(feedback).lower()}"))
+    model = ctx.new_navigator().eval()
+    agent = ctx.agent(model)
+    batch = ctx.dataset.splits["train"][:8]
+    rng = np.random.default_rng(1)
+    swapped = [swap_names(e.instruction, rng) for e in batch]
+    both = agent.rollout(ctx.env, batch, "teacher", contrast=swapped)
+    alone = [agent.rollout(ctx.env, batch, "teacher"), agent.rollout(ctx.env, [replace(e, instruction=x) for e, x in
+                                                                           zip(batch, swapped)], "teacher")]
+    assert torch.allclose(torch.stack(both.log_prob, 1), torch.stack(alone[0].log_prob, 1), atol=1e-5)
+    assert torch.allclose(both.contrast_log_prob, torch.stack(alone[1].log_prob, 1), atol=1e-5)
+
+    def grads(value: torch.Tensor) -> list[torch.Tensor]:
+        model.zero_grad()
+        value.backward()
+        return [p.grad.clone() for p in model.parameters() if p.grad is not None]
+
+    active = both.active_mask().T.to(both.contrast_log_prob)
+    shared = grads(((torch.stack(both.log_prob, 1) - both.contrast_log_prob) * active).sum())
+    apart = grads(((torch.stack(alone[0].log_prob, 1) - torch.stack(alone[1].log_prob, 1)) * active).sum())
+    assert len(shared) == len(apart) and all(torch.allclose(a, b, atol=1e-4) for a, b in zip(shared, apart))
 
 
 def test_a_given_number_of_names_is_swapped_and_the_rest_kept(tiny_world: Path) -> None:

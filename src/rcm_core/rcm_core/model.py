@@ -229,6 +229,19 @@ class EncodedInstruction(NamedTuple):
         return EncodedInstruction(self.words.expand(n, -1, -1), self.mask.expand(n, -1), self.keys.expand(n, -1, -1))
 
 
+class Walk(NamedTuple):
+    """A walk's history side (`Navigator.walk_sequence`): the dropped-out panoramas [B, T, 36, D+128],
+    the history contexts v_t [B, T, D+128], h_t [B, T, H], h before the first step [B, H], the state
+    after the last, and c_text [B, T, H] when the recurrence read it (`text_feedback`), else None."""
+
+    pano: torch.Tensor
+    v_t: torch.Tensor
+    h_t: torch.Tensor
+    h_start: torch.Tensor
+    state: tuple[torch.Tensor, ...]
+    c_text: torch.Tensor | None
+
+
 class InstructionEncoder(nn.Module):
     """Word embedding (300) + LSTM (512) over the instruction: {w_i}."""
 
@@ -424,9 +437,18 @@ class Navigator(nn.Module):
                         ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         """T decisions whose previous actions are known in advance: panoramas [B, T, 36, D+128],
         candidates [B, T, K, D+128], cand_mask [B, T, K], prev_actions [B, T, D+128] (a_{t-1}; zeros at
-        the start) -> (logits [B, T, K] in fp32, the state after the last step)."""
-        words, word_mask, text_keys = instruction
-        b, t, views, d = panoramas.shape
+        the start) -> (logits [B, T, K] in fp32, the state after the last step). `walk_sequence` then
+        `score_walk`, in this order (the dropout masks are drawn in it)."""
+        walk = self.walk_sequence(panoramas, prev_actions, state, weights, instruction)
+        return self.score_walk(instruction, walk, candidates, cand_mask), walk.state
+
+    def walk_sequence(self, panoramas: torch.Tensor, prev_actions: torch.Tensor,
+                      state: tuple[torch.Tensor, ...] | None = None, weights: CellWeights | None = None,
+                      instruction: EncodedInstruction | None = None) -> Walk:
+        """The trajectory LSTM's recurrence over T steps (the history context), which reads no words
+        unless `text_feedback` (then `instruction` is needed): so one walk can be scored under several
+        instructions (`score_walk`; supervised.names_contrast)."""
+        b = panoramas.shape[0]
         dtype = compute_dtype(panoramas)
         # cast once (the views feed two key projections and two weighted sums), then drop out
         pano = self.drop_views(panoramas.to(dtype))
@@ -434,10 +456,24 @@ class Navigator(nn.Module):
         h_start = state[0]
         read = None
         if self.cfg.text_feedback:  # c_text is computed inside the recurrence, which reads it back
+            if instruction is None:
+                raise ValueError("a navigator with text_feedback reads the words inside its recurrence")
+            words, word_mask, text_keys = instruction
+
             def read(h_prev: torch.Tensor, h_now: torch.Tensor) -> torch.Tensor:
                 query = h_now if self.cfg.cross_modal else h_prev
                 return self.text_attention(self.drop(query), words, word_mask, keys=text_keys)[0]
         v_t, h_t, state, c_text = self.trajectory.sequence(pano, prev_actions, state, weights=weights, read=read)
+        return Walk(pano, v_t, h_t, h_start, state, c_text)
+
+    def score_walk(self, instruction: EncodedInstruction, walk: Walk, candidates: torch.Tensor,
+                   cand_mask: torch.Tensor) -> torch.Tensor:
+        """The textual and visual contexts of a walk under `instruction`, and the bilinear scores of
+        its candidates [B, T, K, D+128] -> logits [B, T, K] in fp32 (-inf where cand_mask is False)."""
+        words, word_mask, text_keys = instruction
+        pano, h_t, c_text = walk.pano, walk.h_t, walk.c_text
+        b, t, views, d = pano.shape
+        dtype = pano.dtype
         if self.cfg.cross_modal:
             if c_text is None:  # h_t does not depend on c_text: all T steps at once
                 c_text, _ = self.text_attention(self.drop(h_t), words, word_mask, keys=text_keys)  # [B, T, H]
@@ -445,9 +481,9 @@ class Navigator(nn.Module):
             c_vis = seen[0].view(b, t, d)
         else:  # seq2seq: h_{t-1} queries the words; the history context is the visual context
             if c_text is None:
-                h_prev = torch.cat([h_start[:, None], h_t[:, :-1]], 1)
+                h_prev = torch.cat([walk.h_start[:, None], h_t[:, :-1]], 1)
                 c_text, _ = self.text_attention(self.drop(h_prev), words, word_mask, keys=text_keys)
-            c_vis = v_t
+            c_vis = walk.v_t
         parts = [h_t.to(dtype), c_text.to(dtype), c_vis.to(dtype)]
         if self.gated:  # the textual context again, weighed by how strongly the panorama holds what it asks for
             parts.append((torch.tanh(seen[2]).view(b, t, 1) * c_text).to(dtype))
@@ -460,7 +496,7 @@ class Navigator(nn.Module):
         logits = torch.matmul(keys, query.unsqueeze(3).to(keys.dtype)).squeeze(3).float()
         if self.cfg.candidate_words:
             logits = logits + self.candidate_word_match(cands, words, word_mask)
-        return logits.masked_fill(~cand_mask, float("-inf")), state
+        return logits.masked_fill(~cand_mask, float("-inf"))
 
     def candidate_word_match(self, cands: torch.Tensor, words: torch.Tensor, word_mask: torch.Tensor) -> torch.Tensor:
         """[B, T, K] fp32: how well each candidate matches any word, logsumexp_i s_ki - log |X| with

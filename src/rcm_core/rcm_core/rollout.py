@@ -7,6 +7,7 @@ for the matching critic.
 from __future__ import annotations
 
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -219,6 +220,28 @@ class NavigatorAgent:
         out.results = env.results()
         return out
 
+    def _decide_contrast(self, instruction: EncodedInstruction, contrast: EncodedInstruction, pano: torch.Tensor,
+                         cand: torch.Tensor, mask: torch.Tensor, prev: torch.Tensor
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+        """log pi [B, T, K] of the same walk under `instruction` and under `contrast`, with the same
+        dropout masks in both (their shapes do not depend on the words), so the two differ by the words
+        alone. The trajectory LSTM reads no words, so its recurrence runs once for both; with
+        `text_feedback` it reads them, and the whole walk is decided twice from the same seed."""
+        cuda = [self.device.index or 0] if self.device.type == "cuda" else []
+        seed = int(torch.randint(0, 2**62, (1,)))
+
+        def seeded(fn: Callable[[], torch.Tensor]) -> torch.Tensor:
+            with torch.random.fork_rng(devices=cuda):
+                torch.manual_seed(seed)
+                return torch.log_softmax(fn(), 2)
+
+        policy = self.policy
+        if policy.cfg.text_feedback:
+            return tuple(seeded(lambda w=w: policy.decide_sequence(w, pano, cand, mask, prev)[0])
+                         for w in (instruction, contrast))
+        walk = policy.walk_sequence(pano, prev)
+        return tuple(seeded(lambda w=w: policy.score_walk(w, walk, cand, mask)) for w in (instruction, contrast))
+
     def _rollout_known_actions(self, env: PanoramicEnv, episodes: list, mode: str,
                                replay: list[list[int]] | None, record_critic: bool = False,
                                feature_masks: torch.Tensor | None = None,
@@ -270,24 +293,16 @@ class NavigatorAgent:
             seen_pano, seen_cand, seen_prev = (apply_masks(x, feature_masks) for x in (pano, cand, prev))
         else:
             seen_pano, seen_cand, seen_prev = pano, cand, prev
-        seed = int(torch.randint(0, 2**62, (1,))) if contrast is not None else None
-
-        def decide(words: EncodedInstruction) -> torch.Tensor:
-            """log pi [B, T, K]; with `contrast`, each call draws the same dropout masks (the shapes past
-            the instruction encoder do not depend on the words), so the two passes differ by the words alone."""
-            cuda = [self.device.index or 0] if self.device.type == "cuda" else []
-            with torch.random.fork_rng(devices=cuda, enabled=seed is not None):
-                if seed is not None:
-                    torch.manual_seed(seed)
-                logits = self.policy.decide_sequence(words, seen_pano, seen_cand, mask, seen_prev)[0]
-            return torch.log_softmax(logits, 2)
-
-        logp = decide(instruction)
+        out = Rollout()
+        if contrast is None:
+            logp = torch.log_softmax(self.policy.decide_sequence(instruction, seen_pano, seen_cand, mask,
+                                                                 seen_prev)[0], 2)
+        else:
+            logp, other = self._decide_contrast(instruction, self.encode(contrast), seen_pano, seen_cand, mask,
+                                                seen_prev)
+            out.contrast_log_prob = other.gather(2, act_t[:, :, None]).squeeze(2)
         taken = logp.gather(2, act_t[:, :, None]).squeeze(2)  # [B, T]
         entropy = -(logp.exp() * logp.masked_fill(~mask, 0)).sum(2)
-        out = Rollout()
-        if contrast is not None:
-            out.contrast_log_prob = decide(self.encode(contrast)).gather(2, act_t[:, :, None]).squeeze(2)
         for i in range(steps):
             out.log_prob.append(taken[:, i])
             out.target_nll.append(-taken[:, i])
