@@ -19,7 +19,9 @@ cell's elementwise state update stays in fp32. When the previous actions of T de
 advance (teacher forcing, replay), `decide_sequence` runs only the trajectory LSTM's recurrence step
 by step: h_t does not depend on c_text, c_vis or the scores, so those, the panorama keys and the
 previous actions' LSTM input projection are computed for all T steps at once. `step` is
-`decide_sequence` with T = 1.
+`decide_sequence` with T = 1. `decide_sequence` is `walk_sequence` (the recurrence, which reads no
+words unless `text_feedback`) then `score_walk` (the words, the views, the scores): one walk can be
+scored under several instructions (the names contrast).
 """
 
 from __future__ import annotations
