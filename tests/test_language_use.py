@@ -142,18 +142,17 @@ def test_one_trajectory_share_by_hand() -> None:
     assert one_trajectory_share(results) == 0.5
 
 
-def test_cli_language_check_prints_the_figures(tiny_world: Path, tiny_models: dict, tmp_path: Path) -> None:
+def test_cli_language_check_prints_the_figures(tiny_world: Path, tiny_models: dict, tmp_path: Path,
+                                               capsys: pytest.CaptureFixture) -> None:
     import json
-    import subprocess
-    import sys
 
-    run = subprocess.run([sys.executable, "-m", "rcm_trainer.cli", "language", "--checkpoint",
-                          str(tiny_models["navigator"]), "--data", str(tiny_world), "--out", str(tmp_path),
-                          "--set", "common.progress=false", "--splits", "val_unseen"],
-                         capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr
-    figures = json.loads(run.stdout.strip().splitlines()[-1])["val_unseen"]
-    assert "another path's instruction" in run.stdout and figures["episodes"] > 0
+    from rcm_trainer.cli import main
+
+    assert main(["language", "--checkpoint", str(tiny_models["navigator"]), "--data", str(tiny_world),
+                 "--out", str(tmp_path), "--set", "common.progress=false", "--splits", "val_unseen"]) == 0
+    out = capsys.readouterr().out
+    figures = json.loads(out.strip().splitlines()[-1])["val_unseen"]
+    assert "another path's instruction" in out and figures["episodes"] > 0
 
 
 def test_without_turns_removes_the_turn_words_only() -> None:

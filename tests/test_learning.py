@@ -794,8 +794,12 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
             assert all(0.0 <= figures[k] <= 1.0 for k in ("sr_own", "sr_other_path", "sr_no_vision",
                                                            "sr_names_swapped", "sr_turns_mirrored",
                                                            "paths_one_trajectory")), (row, figures)
-    main(argv)  # resumes: every seed from its summary.json
+    drawn = (tmp_path / "results" / "training_curves.png").stat().st_mtime_ns
+    capsys.readouterr()
+    main(argv)  # resumes: every seed from its summary.json, and the plots' inputs are unchanged
     assert (tmp_path / "results" / "tables.md").read_text() == first
+    assert "plots up to date" in capsys.readouterr().out
+    assert (tmp_path / "results" / "training_curves.png").stat().st_mtime_ns == drawn
     # without its summary a seed loads its stages from their checkpoints, which keep their seconds
     before = tables["per_seed"][0]["timings"]
     critic_before = tables["per_seed"][0]["stages"]["critic"]
@@ -810,7 +814,10 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     assert [p["name"] for p in seed0["phases"]] == [stage for stage, _ in PIPELINE_STAGES]
     assert all(p["done"] and p["iteration"] == 2 for p in seed0["phases"]), seed0["phases"]
     assert "seed0: every stage trained" in capsys.readouterr().out
+    critic_pt = tmp_path / "runs" / "seed0" / "critic.pt"
+    os.utime(critic_pt, ns=(critic_pt.stat().st_atime_ns, critic_pt.stat().st_mtime_ns + 1))  # one input changes
     main(argv)
+    assert "plots drawn from seed 0's models" in capsys.readouterr().out
     resumed = json.loads((tmp_path / "runs" / "seed0" / "summary.json").read_text())
     again = resumed["timings"]
     for stage in ("critic pre-training", "sl_rcm", "sl_seq2seq", "rl_rcm", "sil_unseen_test"):

@@ -8,8 +8,6 @@ instruction."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -104,12 +102,16 @@ def test_decision_kinds_cover_every_teacher_decision_once(trained) -> None:
 
 
 def test_cli_reading_prints_the_profile_and_rejects_an_unknown_split(tiny_world: Path, tiny_models: dict,
-                                                                      tmp_path: Path) -> None:
-    base = [sys.executable, "-m", "rcm_trainer.cli", "reading", "--checkpoint", str(tiny_models["navigator"]),
-            "--data", str(tiny_world), "--out", str(tmp_path), "--set", "common.progress=false", "--steps", "3"]
-    run = subprocess.run(base, capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr
-    assert "p(a*) another path's" in run.stdout and "turn words leave the way open" in run.stdout
-    assert len(json.loads(run.stdout.strip().splitlines()[-1])["p_own"]) == 3
-    bad = subprocess.run(base + ["--split", "nope"], capture_output=True, text=True, timeout=300)
-    assert bad.returncode == 1 and bad.stderr.strip().count("\n") == 0 and "nope" in bad.stderr
+                                                                      tmp_path: Path,
+                                                                      capsys: pytest.CaptureFixture) -> None:
+    from rcm_trainer.cli import main
+
+    base = ["reading", "--checkpoint", str(tiny_models["navigator"]), "--data", str(tiny_world), "--out", str(tmp_path),
+            "--set", "common.progress=false", "--steps", "3"]
+    assert main(base) == 0
+    out = capsys.readouterr().out
+    assert "p(a*) another path's" in out and "turn words leave the way open" in out
+    assert len(json.loads(out.strip().splitlines()[-1])["p_own"]) == 3
+    assert main(base + ["--split", "nope"]) == 1
+    err = capsys.readouterr().err
+    assert err.strip().count("\n") == 0 and "nope" in err

@@ -37,6 +37,7 @@ def _check_prefix(prefix: Path) -> None:
     out = subprocess.run([sys.executable, "-c", code, *EXECUTABLES], env=env, capture_output=True, text=True,
                          check=True).stdout.split("\n")
     found = {line.split()[0]: line.split()[1:] for line in out if line}
+    runs = []  # (executable, process, whether it is a node); all started at once, most of their time is imports
     for pkg, exes in EXECUTABLES.items():
         pfx, share = found[pkg]
         assert Path(pfx).resolve() == prefix.resolve(), pkg
@@ -47,14 +48,23 @@ def _check_prefix(prefix: Path) -> None:
         lib = prefix / "lib" / pkg
         present = {f.name for f in lib.iterdir() if f.is_file() and os.access(f, os.X_OK)} if lib.is_dir() else set()
         assert present == exes, pkg
-        for exe in exes:  # each resolves to exactly one file and runs
-            if exe in NODES:  # a node: a bad parameter makes it exit with a readable line, after a real start
-                run = subprocess.run([str(lib / exe), "--ros-args", "-p", NODES[exe]], env=env, capture_output=True,
-                                     text=True, timeout=120)
-                assert run.returncode == 1 and exe in run.stderr and "Traceback" not in run.stderr, run.stderr
+        for exe in sorted(exes):  # each resolves to exactly one file and runs
+            # a node: a bad parameter makes it exit with a readable line, after a real start
+            args = ["--ros-args", "-p", NODES[exe]] if exe in NODES else ["--help"]
+            runs.append((exe, subprocess.Popen([str(lib / exe), *args], env=env, stdout=subprocess.PIPE,
+                                               stderr=subprocess.PIPE, text=True), exe in NODES))
+    try:
+        for exe, proc, node in runs:
+            stdout, stderr = proc.communicate(timeout=120)
+            if node:
+                assert proc.returncode == 1 and exe in stderr and "Traceback" not in stderr, stderr
             else:
-                run = subprocess.run([str(lib / exe), "--help"], env=env, capture_output=True, text=True, timeout=60)
-                assert run.returncode == 0 and "usage" in run.stdout.lower(), (exe, run.stderr)
+                assert proc.returncode == 0 and "usage" in stdout.lower(), (exe, stderr)
+    finally:
+        for _, proc, _ in runs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
 
 
 def test_venv_install_layout() -> None:

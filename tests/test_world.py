@@ -91,6 +91,23 @@ def test_path_words_are_what_the_walker_perceives() -> None:
     assert "right" in describer.words([start, first], heading - math.pi / 2)
 
 
+def test_the_listener_masks_count_as_the_word_sets_do() -> None:
+    """The listener's bit masks (its speed) give the Jaccard of the word sets, and tokens are the
+    same for ASCII and other text."""
+    from rcm_world.grounding import GROUNDED, _jaccard, mask, tokens
+
+    assert tokens("Turn LEFT, then go up-stairs; don't stop.") == ["turn", "left", "then", "go", "up-stairs",
+                                                                   "don't", "stop"]
+    assert tokens("Walk past the café, turn left") == ["walk", "past", "the", "café", "turn", "left"]
+    rng = np.random.default_rng(0)
+    vocab = sorted(GROUNDED) + ["walk", "the"]  # two words the listener does not hear
+    for _ in range(200):
+        a, b = ({w for w in vocab if rng.random() < q} for q in rng.uniform(0, 0.2, 2))
+        a_, b_ = a & GROUNDED, b & GROUNDED
+        want = len(a_ & b_) / len(a_ | b_) if a_ or b_ else 0.0
+        assert _jaccard(mask(a), mask(b)) == want
+
+
 def test_splits_paths_and_houses(default_world: tuple[Path, dict]) -> None:
     root, _ = default_world
     ds = R2RDataset(root, ("train", "val_seen", "val_unseen", "test"), load_features=False)
@@ -289,13 +306,13 @@ def test_extra_training_houses_leave_the_unseen_houses_as_they_were(tmp_path: Pa
 
 
 def test_a_partial_listener_hears_only_its_words() -> None:
-    from rcm_world.grounding import PARTIAL_LISTENERS, _pick, partial_descriptions
+    from rcm_world.grounding import PARTIAL_LISTENERS, _pick, mask, partial_descriptions
 
-    heard = frozenset({"left", "kitchen"})
-    paths = [frozenset({"left", "bedroom"}), frozenset({"right", "kitchen"})]
+    heard = mask({"left", "kitchen"})
+    paths = [mask({"left", "bedroom"}), mask({"right", "kitchen"})]
     partial = partial_descriptions(paths)
-    assert _pick(heard & PARTIAL_LISTENERS["turns_only"], partial["turns_only"]).tolist() == [1.0, 0.0]
-    assert _pick(heard & PARTIAL_LISTENERS["names_only"], partial["names_only"]).tolist() == [0.0, 1.0]
+    assert _pick(heard & mask(PARTIAL_LISTENERS["turns_only"]), partial["turns_only"]).tolist() == [1.0, 0.0]
+    assert _pick(heard & mask(PARTIAL_LISTENERS["names_only"]), partial["names_only"]).tolist() == [0.0, 1.0]
     assert _pick(heard, paths).tolist() == [0.5, 0.5]  # the whole listener: one word each, a tie
 
 

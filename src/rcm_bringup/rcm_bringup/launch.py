@@ -48,13 +48,20 @@ class NodeProcess:
         return self.proc.poll() is None
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+        self.signal(sig)
+        return self.reap(timeout)
+
+    def signal(self, sig: int) -> None:
         if self.alive():
             self.proc.send_signal(sig)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+
+    def reap(self, timeout: float = 10.0) -> int:
+        """Wait for the process to exit after `signal`, killing it after `timeout` seconds."""
+        try:
+            self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
         return self.proc.returncode
 
     def output(self) -> str:
@@ -82,11 +89,15 @@ class Stack:
         return self.procs[name]
 
     def stop_all(self) -> None:
-        for name in ("sim", "navigator", "critic"):
-            if name in self.procs:
-                self.procs[name].stop()
-        for p in self.procs.values():
-            p.stop(signal.SIGTERM if p.name == "recorder" else signal.SIGINT)
+        """The nodes first, then the rest (the recorder last, so it keeps what they sent while stopping).
+        Each group is signalled at once and then reaped: a node's shutdown takes most of a second."""
+        nodes = [p for name, p in self.procs.items() if name in ("sim", "navigator", "critic")]
+        rest = [p for p in self.procs.values() if p not in nodes]
+        for group in (nodes, rest):
+            for p in group:
+                p.signal(signal.SIGTERM if p.name == "recorder" else signal.SIGINT)
+            for p in group:
+                p.reap()
 
     def wait(self, name: str, timeout: float) -> int | None:
         try:

@@ -316,8 +316,12 @@ def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") 
     if drawn is None:
         print(f"plots not drawn: no seed's run directory under {base} holds rl_rcm.pt and critic.pt "
               f"(only summaries); the tables are written")
+    elif _plots_up_to_date(cfg, base / f"seed{drawn}", results_dir):
+        print(f"plots up to date: seed {drawn}'s models, logs and checks are those they were drawn from "
+              f"(delete {base / f'seed{drawn}' / PLOTS_RECORD} to draw them again)")
     else:
         make_plots(cfg, drawn, base, results_dir)
+        _record_plots(cfg, base / f"seed{drawn}", results_dir)
         print(f"plots drawn from seed {drawn}'s models")
     # wall_seconds is this invocation's; a seed taken from its summary.json took no time here, so each
     # seed's own stage seconds (when its stages ran, perhaps in an earlier invocation) come too
@@ -382,6 +386,42 @@ def _keep_seed(summary: dict, run: Path, kept: Path) -> None:
 
 def _has_models(run: Path) -> bool:
     return (run / "rl_rcm.pt").exists() and (run / "critic.pt").exists()
+
+
+# The plots redrawn on every resume of a finished pipeline cost more than its tables: the run directory
+# records what they were drawn from, and a resume with the same inputs leaves them as they are.
+PLOTS = ("training_curves.png", "critic_roc_val_unseen.png", "episodes_val_unseen.png",
+         "intrinsic_reward_histogram.png")
+PLOTS_RECORD = "plots_drawn.json"
+
+
+def _plot_inputs(cfg, run: Path, results_dir: Path) -> dict:
+    """What the plots of `run` in `results_dir` depend on: the files read (size and modification
+    time), the configuration, the data and the plotting code."""
+    from . import plots
+
+    read = ("rl_rcm.pt", "critic.pt", "critic_check_val_unseen.json")
+    files = sorted([*run.glob("*.log.jsonl"), *(run / name for name in read), Path(cfg.common.data) / "stats.json",
+                    Path(plots.__file__), Path(__file__)])
+    return {"results": str(results_dir.resolve()), "config": cfg.to_dict(),
+            "files": {str(f): [f.stat().st_size, f.stat().st_mtime_ns] for f in files if f.exists()}}
+
+
+def _plots_up_to_date(cfg, run: Path, results_dir: Path) -> bool:
+    record = run / PLOTS_RECORD
+    wanted = [name for name in PLOTS if "roc" not in name or (run / "critic_check_val_unseen.json").exists()]
+    if not record.exists() or not all((results_dir / name).exists() for name in wanted):
+        return False
+    try:
+        drawn = json.loads(record.read_text())
+    except (OSError, ValueError):
+        return False
+    # the record goes through JSON, so the comparison does too (tuples become lists)
+    return drawn == json.loads(json.dumps(_plot_inputs(cfg, run, results_dir)))
+
+
+def _record_plots(cfg, run: Path, results_dir: Path) -> None:
+    (run / PLOTS_RECORD).write_text(json.dumps(_plot_inputs(cfg, run, results_dir)))
 
 
 def make_plots(cfg, seed: int, base: Path, results_dir: Path) -> None:

@@ -57,7 +57,9 @@ def training_curves(run_dir: Path, out: Path) -> Path:
         label = key.replace("val_", "val ") + ("" if s == "critic" else " (selection split)")
         axes[1, col].set_ylabel(label, fontsize=7)
         axes[1, col].set_xlabel("iteration", fontsize=8)
-    fig.tight_layout()
+    # fixed margins in inches: tight_layout measures every tick label of the 2 x stages axes, seconds a plot
+    width = fig.get_figwidth()
+    fig.subplots_adjust(left=0.55 / width, right=1 - 0.15 / width, bottom=0.09, top=0.95, wspace=0.42, hspace=0.32)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out

@@ -40,9 +40,15 @@ if TYPE_CHECKING:
 
 
 
+# ASCII text (all the world writes) goes through one translate; other text takes the per-character rule
+_ASCII_WORDS = {i: (chr(i).lower() if chr(i).isalnum() or chr(i) in "-'" else " ") for i in range(128)}
+
+
 def tokens(text: str) -> list[str]:
     """Lower-case word tokens (hyphens and apostrophes kept), the tokenisation of the world's stats."""
-    return [w for w in "".join(c.lower() if c.isalnum() or c in "-'" else " " for c in text).split() if w]
+    if text.isascii():
+        return text.translate(_ASCII_WORDS).split()
+    return "".join(c.lower() if c.isalnum() or c in "-'" else " " for c in text).split()
 
 
 TURN_WORDS = frozenset(("left", "right", "around", "u-turn", "back", "up", "down"))  # turns, and up / down stairs
@@ -64,16 +70,32 @@ def _grounded_vocabulary() -> frozenset[str]:
 GROUNDED = _grounded_vocabulary()
 AROUND_WORDS = frozenset(("around", "u-turn", "back"))
 PARTIAL_LISTENERS = {"turns_only": TURN_WORDS, "names_only": GROUNDED - TURN_WORDS}
+# The listener compares word sets as bit masks over GROUNDED (the same counts as set operations, far
+# faster on the ~10^6 comparisons of the default world)
+_BIT = {w: 1 << i for i, w in enumerate(sorted(GROUNDED))}
+
+
+def mask(words: frozenset[str] | set[str] | list[str]) -> int:
+    """The bit mask of the grounded words among `words`."""
+    return sum({_BIT[w] for w in words if w in _BIT})  # distinct powers of two: the sum is their union
+
+
+_PARTIAL_MASKS = {name: mask(keep) for name, keep in PARTIAL_LISTENERS.items()}
+_TURN_MASKS = {"around": mask(AROUND_WORDS), "left": _BIT["left"], "right": _BIT["right"], "straight": 0}
 
 
 class PathDescriber:
-    """The perceivable words of a house's viewpoints, computed once per house."""
+    """The perceivable words of a house's viewpoints, computed once per house; moves and turns are
+    cached as the listener meets them (a house's paths share most of their edges)."""
 
     def __init__(self, house: House) -> None:
         self.house = house
         self.view_words: list[frozenset[str]] = [self._viewpoint_words(i) for i in range(len(house.viewpoints))]
+        self._view_masks = [mask(w) for w in self.view_words]
         # graph index -> house viewpoint index: the graph keeps the included viewpoints, in order
         self.to_house = [v.idx for v in house.viewpoints if v.included]
+        self._moves: dict[tuple[int, int], tuple[float, int]] = {}  # (a, b) -> heading, "up" / "down" bit
+        self._turns: dict[tuple[int, int, int], int] = {}  # (a, b, c) -> turn bits at b
 
     def _viewpoint_words(self, idx: int) -> frozenset[str]:
         h = self.house
@@ -90,21 +112,39 @@ class PathDescriber:
                 words.update((o.colour, o.material, o.size, o.style))
         return frozenset(words & GROUNDED)
 
-    def words(self, path: list[int], start_heading: float) -> frozenset[str]:
-        """What a walker perceives along `path` (house viewpoint indices), starting at `start_heading`."""
-        vps = self.house.viewpoints
-        out: set[str] = set()
+    def _move(self, a: int, b: int) -> tuple[float, int]:
+        move = self._moves.get((a, b))
+        if move is None:
+            pa, pb = self.house.viewpoints[a].position, self.house.viewpoints[b].position
+            dz = pb[2] - pa[2]
+            climb = (_BIT["up"] if dz > 0 else _BIT["down"]) if abs(dz) > CLIMB else 0
+            move = self._moves[(a, b)] = (direction(pa, pb)[0], climb)
+        return move
+
+    def _turn(self, a: int, b: int, c: int) -> int:
+        bits = self._turns.get((a, b, c))
+        if bits is None:
+            bits = self._turns[(a, b, c)] = _TURN_MASKS[turn_word(self._move(b, c)[0] - self._move(a, b)[0])]
+        return bits
+
+    def path_mask(self, path: list[int], start_heading: float) -> int:
+        """`words` as a mask over the grounded vocabulary (what the listener compares)."""
+        m = 0
         for i in path:
-            out |= self.view_words[i]
-        headings = [start_heading] + [direction(vps[a].position, vps[b].position)[0] for a, b in zip(path, path[1:])]
-        for a, b in zip(headings, headings[1:]):
-            tw = turn_word(b - a)
-            out |= AROUND_WORDS if tw == "around" else {tw} if tw in ("left", "right") else set()
+            m |= self._view_masks[i]
+        if len(path) > 1:
+            m |= _TURN_MASKS[turn_word(self._move(path[0], path[1])[0] - start_heading)]
         for a, b in zip(path, path[1:]):
-            dz = vps[b].position[2] - vps[a].position[2]
-            if abs(dz) > CLIMB:
-                out.add("up" if dz > 0 else "down")
-        return frozenset(out)
+            m |= self._move(a, b)[1]
+        for a, b, c in zip(path, path[1:], path[2:]):
+            m |= self._turn(a, b, c)
+        return m
+
+    def words(self, path: list[int], start_heading: float) -> frozenset[str]:
+        """What a walker perceives along `path` (house viewpoint indices), starting at `start_heading`:
+        the words of its viewpoints, the turns it takes, and "up" / "down" where it climbs."""
+        m = self.path_mask(path, start_heading)
+        return frozenset(w for w, bit in _BIT.items() if m & bit)
 
 
 def plausible_paths(graph: NavGraph, start: int, limits: PathLimits | WorldPreset) -> dict[int, list[int]]:
@@ -115,8 +155,9 @@ def plausible_paths(graph: NavGraph, start: int, limits: PathLimits | WorldPrese
     return {g: p for g, p in paths.items() if limits.min_edges <= len(p) - 1 <= limits.max_edges}
 
 
-def _jaccard(a: frozenset[str], b: frozenset[str]) -> float:
-    return len(a & b) / len(a | b) if a or b else 0.0
+def _jaccard(a: int, b: int) -> float:
+    """Jaccard index of two word sets given as masks."""
+    return (a & b).bit_count() / (a | b).bit_count() if a or b else 0.0
 
 
 @dataclass
@@ -149,13 +190,13 @@ class GroundingTally:
         return out
 
 
-def partial_descriptions(described: list[frozenset[str]]) -> dict[str, list[frozenset[str]]]:
-    """What each of `PARTIAL_LISTENERS` hears of each plausible path's words (once per path: the path's
-    three instructions share them)."""
-    return {name: [d & keep for d in described] for name, keep in PARTIAL_LISTENERS.items()}
+def partial_descriptions(described: list[int]) -> dict[str, list[int]]:
+    """What each of `PARTIAL_LISTENERS` hears of each plausible path's words (masks; once per path: the
+    path's three instructions share them)."""
+    return {name: [d & keep for d in described] for name, keep in _PARTIAL_MASKS.items()}
 
 
-def _pick(instruction: frozenset[str], described: list[frozenset[str]]) -> np.ndarray:
+def _pick(instruction: int, described: list[int]) -> np.ndarray:
     """Share of the listener's credit each alternative gets (ties split it). A partial listener is
     given the instruction's words and `partial_descriptions` restricted to its own words."""
     scores = np.array([_jaccard(instruction, d) for d in described])
@@ -182,19 +223,19 @@ def measure(houses: list[House], graphs: list[NavGraph], episodes: list[tuple[in
         paths = plausible_paths(graph, path[0], limits)
         paths.setdefault(path[-1], list(path))
         goals = list(paths)
-        described = [describer.words([describer.to_house[i] for i in p], heading) for p in paths.values()]
+        described = [describer.path_mask([describer.to_house[i] for i in p], heading) for p in paths.values()]
         partial = partial_descriptions(described)
         near = graph.distances[path[-1], goals] < SUCCESS_DISTANCE
         truth = np.array([g == path[-1] for g in goals])
         others = [k for k in by_house[h] if episodes[k][1][0] != path[0]]
         tally.alternatives.append(len(goals))
         for text in instructions:
-            heard = frozenset(tokens(text)) & GROUNDED
+            heard = mask(tokens(text))
             credit = _pick(heard, described)
             tally.n += 1
             tally.top1 += float(credit @ truth)
             tally.within += float(credit @ near)
-            for name, keep in PARTIAL_LISTENERS.items():
+            for name, keep in _PARTIAL_MASKS.items():
                 part = _pick(heard & keep, partial[name])
                 tally.partial_top1[name] += float(part @ truth)
                 tally.partial_within[name] += float(part @ near)
@@ -203,7 +244,7 @@ def measure(houses: list[House], graphs: list[NavGraph], episodes: list[tuple[in
             if others:  # control: an instruction written for a path from another start
                 foreign = episodes[others[int(control_rng.integers(len(others)))]][3]
                 text = foreign[int(control_rng.integers(len(foreign)))]
-                credit = _pick(frozenset(tokens(text)) & GROUNDED, described)
+                credit = _pick(mask(tokens(text)), described)
                 tally.n_control += 1
                 tally.control_top1 += float(credit @ truth)
                 tally.control_within += float(credit @ near)
