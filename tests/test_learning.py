@@ -1641,3 +1641,24 @@ def test_with_ema_the_fit_scores_keeps_and_resumes_the_averaged_weights(tiny_wor
     ctx.cfg.common.ema_decay = 0.6
     with pytest.raises(ValueError, match="plain.state.pt: saved without common.ema_decay"):
         fit(ctx, "plain", model, 0.1, 4, 100, step, score, "spl")
+
+
+def test_export_halves_a_checkpoint_that_loads_back_as_the_same_model(tiny_world: Path, tiny_models: dict,
+                                                                    tmp_path: Path) -> None:
+    """`rcm_train export`: the shipped assets' form, float16 weights that load into a float32 module whose
+    outputs match the original's to half precision."""
+    from rcm_core.dataset import R2RDataset
+    from rcm_trainer.cli import main
+
+    out = tmp_path / "navigator_fp16.pt"
+    assert main(["export", "--checkpoint", str(tiny_models["navigator"]), "--kind", "navigator",
+                 "--out", str(out)]) == 0
+    blob = torch.load(out, weights_only=True)
+    assert blob["extra"]["dtype"] == "float16"
+    assert all(v.dtype == torch.float16 for v in blob["state_dict"].values() if v.is_floating_point())
+    dim = R2RDataset(tiny_world, ("val_unseen",)).feature_dim
+    full, _, _ = load_model(tiny_models["navigator"], "navigator", Navigator, NavigatorConfig, dim)
+    half, _, _ = load_model(out, "navigator", Navigator, NavigatorConfig, dim)
+    for (name, a), b in zip(full.state_dict().items(), half.state_dict().values()):
+        assert b.dtype == a.dtype and torch.allclose(a, b, atol=1e-2, rtol=1e-3), name
+    assert main(["export", "--checkpoint", str(tmp_path / "none.pt"), "--kind", "navigator", "--out", str(out)]) == 1

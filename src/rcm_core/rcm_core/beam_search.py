@@ -16,17 +16,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from .beam_config import BeamConfig  # noqa: F401  (its home; imported from here too)
 from .conventions import STOP
 from .dataset import Episode
 from .env import EpisodeState, PanoramicEnv
 from .model import EncodedInstruction, Navigator
 from .rollout import observation_tensors
-
-
-@dataclass
-class BeamConfig:
-    beam_size: int = 5
-    speaker_weight: float = 0.95  # lambda of the re-ranking
 
 
 @dataclass

@@ -28,9 +28,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
-import torch.distributed as dist
-from rcm_core.checkpoint import CheckpointError
 from rcm_core.errors import DataError
 from rcm_core.metrics import evaluate, format_table, parse_results
 
@@ -121,11 +118,21 @@ def _config(args: argparse.Namespace):
 
 
 def _init_distributed() -> None:
-    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not dist.is_initialized():
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and _process_group() is None:
+        import torch
+        import torch.distributed as dist
+
         backend = "nccl" if torch.cuda.is_available() else "gloo"
         dist.init_process_group(backend)
         if backend == "nccl":
             torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+
+
+def _process_group():
+    """torch.distributed while a process group is up, else None. torch is imported by the commands
+    that need it, so `--help` and a bad argument answer without its seconds of import."""
+    dist = sys.modules.get("torch.distributed")
+    return dist if dist is not None and dist.is_available() and dist.is_initialized() else None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -138,14 +145,14 @@ def main(argv: list[str] | None = None) -> int:
         cfg = _config(args)
         _init_distributed()
         rc = _run(args, cfg)
-        if dist.is_initialized():
+        if (dist := _process_group()) is not None:
             dist.barrier()  # no rank tears gloo down while another still finishes its last exchange
         return rc
-    except (ValueError, DataError, CheckpointError, OSError) as e:
+    except (ValueError, DataError, OSError) as e:  # a CheckpointError is a ValueError
         print(f"rcm_train: {e}", file=sys.stderr)
         return 1
     finally:
-        if dist.is_initialized():
+        if (dist := _process_group()) is not None:
             dist.destroy_process_group()
 
 
@@ -281,6 +288,7 @@ def check_splits(args: argparse.Namespace, cfg, known: list[str]) -> None:
 
 def export(path: Path, kind: str, out: Path) -> int:
     """Half-precision copy for shipping (the nodes load it back into float32 modules)."""
+    import torch
     from rcm_core.checkpoint import read_checkpoint
     blob = read_checkpoint(path, kind)
     blob["state_dict"] = {k: v.half() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from rcm_core.beam_search import BeamConfig
+from rcm_core.beam_config import BeamConfig
 from rcm_core.conventions import DEFAULT_MAX_STEPS, SUCCESS_DISTANCE
 
 from rcm_core import conventions as K
