@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .beam_config import BeamConfig  # noqa: F401  (its home; imported from here too)
+from .beam_config import BeamConfig  # noqa: F401  (re-exported: the nodes and tests import it from here)
 from .conventions import STOP
 from .dataset import Episode
 from .env import EpisodeState, PanoramicEnv

@@ -324,13 +324,16 @@ def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") 
     if drawn is None:
         print(f"plots not drawn: no seed's run directory under {base} holds rl_rcm.pt and critic.pt "
               f"(only summaries); the tables are written")
-    elif _plots_up_to_date(cfg, base / f"seed{drawn}", results_dir):
-        print(f"plots up to date: seed {drawn}'s models, logs and checks are those they were drawn from "
-              f"(delete {base / f'seed{drawn}' / PLOTS_RECORD} to draw them again)")
     else:
-        make_plots(cfg, drawn, base, results_dir)
-        _record_plots(cfg, base / f"seed{drawn}", results_dir)
-        print(f"plots drawn from seed {drawn}'s models")
+        run = base / f"seed{drawn}"
+        inputs = _plot_inputs(cfg, run, results_dir)
+        if _plots_up_to_date(run, results_dir, inputs):
+            print(f"plots up to date: seed {drawn}'s models, logs and checks are those they were drawn from "
+                  f"(delete {run / PLOTS_RECORD} to draw them again)")
+        else:
+            written = make_plots(cfg, drawn, base, results_dir)
+            (run / PLOTS_RECORD).write_text(json.dumps({"inputs": inputs, "plots": [p.name for p in written]}))
+            print(f"plots drawn from seed {drawn}'s models")
     # wall_seconds is this invocation's; a seed taken from its summary.json took no time here, so each
     # seed's own stage seconds (when its stages ran, perhaps in an earlier invocation) come too
     (results_dir / "pipeline_time.json").write_text(json.dumps({
@@ -397,42 +400,34 @@ def _has_models(run: Path) -> bool:
 
 
 # The plots redrawn on every resume of a finished pipeline cost more than its tables: the run directory
-# records what they were drawn from, and a resume with the same inputs leaves them as they are.
-PLOTS = ("training_curves.png", "critic_roc_val_unseen.png", "episodes_val_unseen.png",
-         "intrinsic_reward_histogram.png")
+# records what they were drawn from and which were drawn, and a resume with the same inputs leaves them.
 PLOTS_RECORD = "plots_drawn.json"
 
 
 def _plot_inputs(cfg, run: Path, results_dir: Path) -> dict:
     """What the plots of `run` in `results_dir` depend on: the files read (size and modification
-    time), the configuration, the data and the plotting code."""
+    time), the configuration, the data and the plotting code. JSON-shaped, as it is recorded."""
     from . import plots
 
     read = ("rl_rcm.pt", "critic.pt", "critic_check_val_unseen.json")
     files = sorted([*run.glob("*.log.jsonl"), *(run / name for name in read), Path(cfg.common.data) / "stats.json",
                     Path(plots.__file__), Path(__file__)])
-    return {"results": str(results_dir.resolve()), "config": cfg.to_dict(),
-            "files": {str(f): [f.stat().st_size, f.stat().st_mtime_ns] for f in files if f.exists()}}
+    return json.loads(json.dumps({"results": str(results_dir.resolve()), "config": cfg.to_dict(),
+                                  "files": {str(f): [f.stat().st_size, f.stat().st_mtime_ns]
+                                            for f in files if f.exists()}}))
 
 
-def _plots_up_to_date(cfg, run: Path, results_dir: Path) -> bool:
-    record = run / PLOTS_RECORD
-    wanted = [name for name in PLOTS if "roc" not in name or (run / "critic_check_val_unseen.json").exists()]
-    if not record.exists() or not all((results_dir / name).exists() for name in wanted):
-        return False
+def _plots_up_to_date(run: Path, results_dir: Path, inputs: dict) -> bool:
+    """The record says these inputs drew the plots, and every plot it names is still there."""
     try:
-        drawn = json.loads(record.read_text())
-    except (OSError, ValueError):
+        record = json.loads((run / PLOTS_RECORD).read_text())
+        return record["inputs"] == inputs and all((results_dir / name).exists() for name in record["plots"])
+    except (OSError, ValueError, KeyError, TypeError):  # absent, unreadable or of another form: draw
         return False
-    # the record goes through JSON, so the comparison does too (tuples become lists)
-    return drawn == json.loads(json.dumps(_plot_inputs(cfg, run, results_dir)))
 
 
-def _record_plots(cfg, run: Path, results_dir: Path) -> None:
-    (run / PLOTS_RECORD).write_text(json.dumps(_plot_inputs(cfg, run, results_dir)))
-
-
-def make_plots(cfg, seed: int, base: Path, results_dir: Path) -> None:
+def make_plots(cfg, seed: int, base: Path, results_dir: Path) -> list[Path]:
+    """Draws seed `seed`'s plots into `results_dir`; the files written."""
     import copy
 
     from .context import Context
@@ -443,12 +438,12 @@ def make_plots(cfg, seed: int, base: Path, results_dir: Path) -> None:
     cfg = copy.deepcopy(cfg)
     cfg.common.seed, cfg.common.out = seed, str(run)
     ctx = Context.create(cfg)
-    training_curves(run, results_dir / "training_curves.png")
+    written = [training_curves(run, results_dir / "training_curves.png")]
     model, critic = ctx.load_navigator(run / "rl_rcm.pt"), ctx.load_critic(run / "critic.pt")
     # the critic's ROC on the supervised navigator's val_unseen trajectories (the pipeline's critic check)
     checked = run / "critic_check_val_unseen.json"
     if checked.exists():
-        critic_roc(json.loads(checked.read_text()), results_dir / "critic_roc_val_unseen.png")
+        written.append(critic_roc(json.loads(checked.read_text()), results_dir / "critic_roc_val_unseen.png"))
     hist = {}
     for split in ("val_seen", "val_unseen"):
         eps = ctx.dataset.splits[split]
@@ -461,9 +456,9 @@ def make_plots(cfg, seed: int, base: Path, results_dir: Path) -> None:
             traj = {r["instr_id"]: [t[0] for t in r["trajectory"]] for r in results}
             ok = [e for e in eps if by_id[e.instr_id]["success"]][:2]
             bad = [e for e in eps if not by_id[e.instr_id]["success"]][:2]
-            episode_drawings(ctx.dataset, ok + bad, traj, by_id, results_dir / "episodes_val_unseen.png",
-                             Path(cfg.common.data) / "scenes")
-    reward_histogram(hist, results_dir / "intrinsic_reward_histogram.png")
+            written.append(episode_drawings(ctx.dataset, ok + bad, traj, by_id, results_dir / "episodes_val_unseen.png",
+                                            Path(cfg.common.data) / "scenes"))
+    return [*written, reward_histogram(hist, results_dir / "intrinsic_reward_histogram.png")]
 
 
 if __name__ == "__main__":
