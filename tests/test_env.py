@@ -184,3 +184,20 @@ def test_simulator_names_stale_and_future_moves(tiny_world: Path) -> None:
         sim.apply(MoveCommand(obs.episode, 0, 0))
     with pytest.raises(MoveRejected, match="future move for step 3 of episode 1, which is at step 1"):
         sim.apply(MoveCommand(obs.episode, 3, 0))
+
+
+
+def test_episode_orders(tiny_world: Path) -> None:
+    from rcm_sim_node.simulator import Simulator, ordered_episodes
+
+    ds = R2RDataset(tiny_world, ("train",))
+    eps = ds.splits["train"]
+    assert ordered_episodes(eps, "sequential") == eps
+    shuffled = ordered_episodes(eps, "shuffled")
+    assert sorted(e.instr_id for e in shuffled) == sorted(e.instr_id for e in eps) and shuffled != eps
+    assert ordered_episodes(eps, "shuffled") == shuffled  # seeded: the demo serves the same episodes each run
+    # a house's paths are listed together, so the first episodes in split order are one house's
+    assert len({e.scan for e in eps[:6]}) == 1 and len({e.scan for e in shuffled[:6]}) > 1
+    assert Simulator(ds, "train", order="shuffled", num_episodes=6).queue == shuffled[:6]
+    with pytest.raises(ValueError, match="episode_order 'random' is not one of sequential, shuffled"):
+        ordered_episodes(eps, "random")

@@ -1,7 +1,8 @@
 """`rcm_demo`: the main job. Starts the simulator, navigator and critic nodes and the recorder as
 separate processes (own domain id, loopback discovery), runs val_unseen episodes of the default world
-with the shipped checkpoints, prints the metrics table, writes the bag and a short report with a
-picture of one episode, and shuts everything down.
+with the shipped checkpoints (by default 20, drawn from the whole split), prints
+the metrics table, writes the bag and a short report with a picture of one episode, and shuts
+everything down.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from rcm_core.metrics import SUMMARY_NAMES, format_table
 from rcm_interfaces_py.results_log import read_results_log
+from rcm_sim_node.simulator import EPISODE_ORDERS
 
 from .launch import Stack, free_domain_id
 from .replay import summary
@@ -87,6 +89,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", type=Path, default=Path("data/default"))
     ap.add_argument("--split", default="val_unseen")
     ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--order", choices=EPISODE_ORDERS, default="shuffled",
+                    help="the simulator's episode_order: shuffled draws the episodes from the whole split; "
+                         "sequential takes the split's first (one house's)")
     ap.add_argument("--navigator", default="", help="navigator checkpoint (default: the shipped one)")
     ap.add_argument("--critic", default="", help="critic checkpoint (default: the shipped one)")
     ap.add_argument("--out", type=Path, default=Path("demo_out"))
@@ -99,13 +104,14 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     try:
         run = run_stack(args.data, args.split, args.episodes, args.out, args.navigator, args.critic, args.domain_id,
+                        extra_sim={"episode_order": args.order},
                         extra_navigator=navigator_params(args.decision_mode, args.data, args.split))
     except RuntimeError as e:
         print(f"rcm_demo: {e}", file=sys.stderr)
         return 1
     s = run["summary"]
     table = format_table({f"RCM navigator over DDS ({args.decision_mode})": s},
-                         title=f"{args.split}, first {s['episodes']} episodes")
+                         title=f"{args.split}, {s['episodes']} episodes, {args.order}")
     print(table)
     print(f"mean critic score: {s['critic_score']:.3f}; wall time {run['wall_seconds']:.1f} s; "
           f"domain id {run['domain_id']}")

@@ -33,6 +33,9 @@ from rcm_interfaces_py.messages import (
 )
 
 MAX_SCENE_BYTES = 32 << 20  # bound on a scene file read for room labels
+# sequential: the split's order (R2R's files list a house's paths together); shuffled: a seeded permutation,
+# so that the first N episodes are drawn from the whole split
+EPISODE_ORDERS = ("sequential", "shuffled")
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,15 @@ class ActiveEpisode:
     refusal: str | None = None  # why the navigator declined the episode, if it did
 
 
+def ordered_episodes(episodes: list[Episode], order: str, seed: int = 0) -> list[Episode]:
+    """`episodes` in the served order (`EPISODE_ORDERS`)."""
+    if order == "shuffled":
+        return [episodes[int(i)] for i in np.random.default_rng(seed).permutation(len(episodes))]
+    if order != "sequential":
+        raise ValueError(f"episode_order {order!r} is not one of {', '.join(EPISODE_ORDERS)}")
+    return list(episodes)
+
+
 class Simulator:
     def __init__(self, dataset: R2RDataset, split: str | None, max_steps: int = 10, order: str = "sequential",
                  num_episodes: int = 0, seed: int = 0, cycles: int = 1) -> None:
@@ -89,10 +101,7 @@ class Simulator:
         self.queue: list[Episode] = []
         if split is not None:
             eps = list(dataset.splits[split])
-            if order == "shuffled":
-                eps = [eps[int(i)] for i in np.random.default_rng(seed).permutation(len(eps))]
-            elif order != "sequential":
-                raise ValueError(f"episode_order {order!r} is not 'sequential' or 'shuffled'")
+            eps = ordered_episodes(eps, order, seed)
             eps = eps * max(1, cycles)  # references: a soak run's queue costs a pointer per episode
             self.queue = eps[:num_episodes] if num_episodes > 0 else eps
         self.served = 0
