@@ -186,7 +186,6 @@ def test_simulator_names_stale_and_future_moves(tiny_world: Path) -> None:
         sim.apply(MoveCommand(obs.episode, 3, 0))
 
 
-
 def test_episode_orders(tiny_world: Path) -> None:
     from rcm_sim_node.simulator import Simulator, ordered_episodes
 

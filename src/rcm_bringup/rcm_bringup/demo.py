@@ -1,8 +1,7 @@
 """`rcm_demo`: the main job. Starts the simulator, navigator and critic nodes and the recorder as
 separate processes (own domain id, loopback discovery), runs val_unseen episodes of the default world
-with the shipped checkpoints (by default 20, drawn from the whole split), prints
-the metrics table, writes the bag and a short report with a picture of one episode, and shuts
-everything down.
+with the shipped checkpoints (by default 20, drawn from the whole split), prints the metrics table,
+writes the bag and a short report with a picture of one episode, and shuts everything down.
 """
 
 from __future__ import annotations
