@@ -1646,7 +1646,7 @@ def test_with_ema_the_fit_scores_keeps_and_resumes_the_averaged_weights(tiny_wor
 def test_export_halves_a_checkpoint_that_loads_back_as_the_same_model(tiny_world: Path, tiny_models: dict,
                                                                     tmp_path: Path) -> None:
     """`rcm_train export`: the shipped assets' form, float16 weights that load into a float32 module whose
-    outputs match the original's to half precision."""
+    weights match the original's to half precision; a missing checkpoint exits 1."""
     from rcm_core.dataset import R2RDataset
     from rcm_trainer.cli import main
 

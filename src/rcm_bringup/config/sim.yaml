@@ -13,7 +13,7 @@ rcm_sim:
     feature_file: ''
     # actions per episode before a forced stop
     max_steps: 10
-    # sequential or shuffled (a permutation seeded 0)
+    # sequential or shuffled (shuffled: a permutation seeded 0)
     episode_order: sequential
     # episodes to serve in dataset mode (0 = the whole split, times cycles)
     num_episodes: 0

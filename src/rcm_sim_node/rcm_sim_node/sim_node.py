@@ -48,7 +48,7 @@ from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
 
-from .simulator import MoveRejected, Simulator
+from .simulator import EPISODE_ORDERS, MoveRejected, Simulator
 
 PARAMETERS = {
     "data_dir": ("", "R2R-format data directory; empty = the procedural world (generated once into the cache)"),
@@ -57,7 +57,7 @@ PARAMETERS = {
     "split": ("val_unseen", "split served in dataset mode"),
     "feature_file": ("", "feature file (.tsv/.h5); empty = the single file in <data_dir>/img_features"),
     "max_steps": (10, "actions per episode before a forced stop"),
-    "episode_order": ("sequential", "sequential or shuffled (a permutation seeded 0)"),
+    "episode_order": ("sequential", f"{' or '.join(EPISODE_ORDERS)} (shuffled: a permutation seeded 0)"),
     "num_episodes": (0, "episodes to serve in dataset mode (0 = the whole split, times cycles)"),
     "cycles": (1, "dataset mode: serve the split this many times over (soak runs)"),
     "mode": ("dataset", "dataset: serve the split; free: start an episode per instruction message"),

@@ -100,8 +100,7 @@ class Simulator:
         self.env = PanoramicEnv(dataset, max_steps)
         self.queue: list[Episode] = []
         if split is not None:
-            eps = list(dataset.splits[split])
-            eps = ordered_episodes(eps, order, seed)
+            eps = ordered_episodes(dataset.splits[split], order, seed)  # a new list
             eps = eps * max(1, cycles)  # references: a soak run's queue costs a pointer per episode
             self.queue = eps[:num_episodes] if num_episodes > 0 else eps
         self.served = 0
