@@ -50,9 +50,11 @@ baselines: world
 demo: world
 	$(BIN)/rcm_demo --data $(DATA)/default --split val_unseen --episodes 20 --out demo_out
 
+# Two workers (pytest-xdist): the DDS tests mostly wait on discovery and their nodes, so two at once
+# take 0.6 of the serial time on 2 cores; `pytest tests` alone still runs them one by one.
 test: install
 	$(BIN)/ruff check src tests bench tools
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q -n 2 tests
 
 bench: world
 	$(BIN)/python bench/bench_env.py --data $(DATA)/default --out bench/out/env.json

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import base64
+import fcntl
 import json
 import os
+import shutil
 import struct
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -76,13 +79,29 @@ def hand_dir(tmp_path: Path) -> Path:
     return write_hand_dataset(tmp_path / "hand")
 
 
+def shared_dir(factory: pytest.TempPathFactory, name: str, build: Callable[[Path], object]) -> Path:
+    """A folder `build` fills once per run: under pytest-xdist the first worker to ask builds it and the
+    others wait for it (a file lock), so a costly fixture is not made once per worker."""
+    root = factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # the workers' base folders share this parent
+    out, built = root / name, root / f"{name}.built"  # the mark outside: tests digest the folder
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not built.exists():
+            shutil.rmtree(out, ignore_errors=True)  # a build that died half-way
+            out.mkdir()
+            build(out)
+            built.touch()
+    return out
+
+
 @pytest.fixture(scope="session")
 def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from rcm_world.generate import PRESETS, generate
 
-    out = tmp_path_factory.mktemp("tiny_world")
-    generate(out, PRESETS["tiny"], seed=0, verbose=False)
-    return out
+    return shared_dir(tmp_path_factory, "tiny_world", lambda out: generate(out, PRESETS["tiny"], seed=0,
+                                                                           verbose=False))
 
 
 SMALL_MODEL = ["model.hidden=64", "model.embedding_dim=32", "model.history_attention_dim=32",
@@ -101,20 +120,41 @@ def tiny_models(tiny_world: Path, tmp_path_factory: pytest.TempPathFactory) -> d
     from rcm_trainer.context import Context
     from rcm_trainer.supervised import train_supervised
 
-    out = tmp_path_factory.mktemp("tiny_models")
-    ctx = Context.create(small_config(tiny_world, out, "supervised.iterations=15", "supervised.lr=1e-3"))
-    nav = ctx.new_navigator()
-    train_supervised(ctx, nav, "sl")
-    ctx.save(out / "navigator.pt", "navigator", nav)
-    ctx.save(out / "critic.pt", "critic", ctx.new_critic())
+    def build(out: Path) -> None:
+        ctx = Context.create(small_config(tiny_world, out, "supervised.iterations=15", "supervised.lr=1e-3"))
+        nav = ctx.new_navigator()
+        train_supervised(ctx, nav, "sl")
+        ctx.save(out / "navigator.pt", "navigator", nav)
+        ctx.save(out / "critic.pt", "critic", ctx.new_critic())
+
+    out = shared_dir(tmp_path_factory, "tiny_models", build)
     return {"navigator": out / "navigator.pt", "critic": out / "critic.pt", "dir": out}
 
 
 _DOMAIN = [0]
+# Under pytest-xdist each worker draws from its own residue class of the ids, so concurrent tests never
+# share a domain; the pid spreads concurrent runs of the suite over the ids too.
+_WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+_WORKERS = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+if _WORKERS > 1:
+    # The workers share the cores: each trains on its share of them. Two OpenMP pools of the trainer's
+    # default size on 2 cores spin against each other and ran the suite twice as slowly as one worker.
+    import torch
+
+    _THREADS = max(1, (os.cpu_count() or 1) // _WORKERS)
+    os.environ["OMP_NUM_THREADS"] = str(_THREADS)  # the subprocesses a test starts
+    _set_num_threads = torch.set_num_threads
+    torch.set_num_threads = lambda n: _set_num_threads(min(n, _THREADS))
+    torch.set_num_threads(_THREADS)
+
+
+def next_domain_id() -> int:
+    """A ROS domain id (10..99) no other test of this run uses at the same time."""
+    _DOMAIN[0] += 1
+    return 10 + _WORKERS * ((os.getpid() * 13 + _DOMAIN[0]) % (90 // _WORKERS)) + _WORKER % _WORKERS
 
 
 @pytest.fixture
 def domain_id() -> int:
-    """A ROS domain id of this test's own (10..99), distinct across the tests of one run."""
-    _DOMAIN[0] += 1
-    return 10 + (os.getpid() * 13 + _DOMAIN[0]) % 90
+    """A ROS domain id of this test's own (10..99), distinct across the concurrent tests of one run."""
+    return next_domain_id()

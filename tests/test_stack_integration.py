@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import next_domain_id
 from rcm_bringup.demo import run_stack, summarize_run
 from rcm_bringup.launch import Stack, ros_env, wait_for
 from rcm_bringup.replay import read_results, topic_counts
@@ -72,7 +73,7 @@ def test_dataset_mode_parity_recorder_and_replay(tiny_world: Path, tiny_models: 
     assert [r["instr_id"] for r in read_results(run["bag"])] == [e["instr_id"] for e in eps]
     check_visualisation(run["bag"], tiny_world, run["results"])
     # replay as fast as possible into a fresh domain; a listener counts what arrives
-    replay_domain = (domain_id + 45) % 90 + 10
+    replay_domain = next_domain_id()
     listener = subprocess.Popen([sys.executable, "-c", LISTENER, "observation", "3"], env=ros_env(replay_domain),
                                 stdout=subprocess.PIPE, text=True)
     time.sleep(2.0)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import shared_dir
 from rcm_core.dataset import R2RDataset
 from rcm_world.generate import PRESETS, generate
 from rcm_world.instructions import path_events, write_instructions
@@ -19,10 +20,11 @@ from rcm_world.render import SEMANTIC_DIM, FeatureEncoder, RenderConfig, semanti
 
 @pytest.fixture(scope="module")
 def default_world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
-    """The default preset's houses, paths and instructions; features at D = 16 to keep it quick."""
+    """The default preset's houses, paths and instructions (features at D = 16 to keep it quick), and its
+    statistics as `stats.json` holds them."""
     preset = replace(PRESETS["default"], render=replace(PRESETS["default"].render, feature_dim=16))
-    out = tmp_path_factory.mktemp("default16")
-    return out, generate(out, preset, seed=0, verbose=False)
+    out = shared_dir(tmp_path_factory, "default16", lambda d: generate(d, preset, seed=0, verbose=False))
+    return out, json.loads((out / "stats.json").read_text())
 
 
 def _digest(folder: Path) -> str:
