@@ -65,3 +65,22 @@ def test_critic_without_cuda_and_navigator_beam_size_refused_in_one_line(tmp_pat
     assert run.returncode == 1 and "Traceback" not in run.stderr, run.stderr
     assert run.stderr.strip() == ("rcm_navigator_node: parameter beam_size: 65 is out of range "
                                   "(allowed: in [1, 64])")
+
+
+REFUSED_BEFORE_TORCH = """
+import sys
+from importlib import import_module
+rc = import_module(sys.argv[1]).main(["node", "--ros-args", "-p", sys.argv[2]])
+print(rc, "torch" in sys.modules)
+"""
+
+
+@pytest.mark.parametrize("module, param", [("rcm_navigator_node.navigator_node", "beam_size:=65"),
+                                           ("rcm_critic_node.critic_node", "threads:=0")])
+def test_robot_side_nodes_refuse_a_bad_parameter_before_loading_torch(module: str, param: str,
+                                                                      domain_id: int) -> None:
+    # torch takes most of a node's start-up (about 3 s of 3.5): a mistyped parameter is told at once
+    run = subprocess.run([sys.executable, "-c", REFUSED_BEFORE_TORCH, module, param], env=ros_env(domain_id),
+                         capture_output=True, text=True, timeout=120)
+    assert run.stdout.split() == ["1", "False"], run.stdout + run.stderr
+    assert f"parameter {param.split(':=')[0]}" in run.stderr

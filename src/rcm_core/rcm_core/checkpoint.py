@@ -13,13 +13,10 @@ from typing import Any
 
 import torch
 
+from .errors import CheckpointError  # noqa: F401  (re-exported: callers import it from here)
 from .vocabulary import Vocabulary
 
 FORMAT = "rcm-checkpoint/1"
-
-
-class CheckpointError(ValueError):
-    pass
 
 
 def save_checkpoint(path: Path, kind: str, model: torch.nn.Module, config: Any, vocab: Vocabulary,

@@ -1,4 +1,5 @@
-"""The one error type of the data layer: a problem with an input file, naming the file and the item."""
+"""The error types of the core that callers catch: a problem with an input file (naming the file and the
+item), and an unusable checkpoint. Torch-free, so a node can name them before it loads torch."""
 
 from __future__ import annotations
 
@@ -11,3 +12,7 @@ class DataError(ValueError):
         self.item = item
         self.problem = problem
         super().__init__(f"{self.path}: {item}: {problem}" if item else f"{self.path}: {problem}")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: missing, of another kind, or of an incompatible configuration."""

@@ -16,10 +16,9 @@ import math
 import sys
 import time
 
-import torch
 from rclpy.node import Node
-from rcm_core.checkpoint import CheckpointError
 from rcm_core.conventions import MIN_KNOWN_SHARE
+from rcm_core.errors import CheckpointError
 from rcm_core.vocabulary import coverage
 from rcm_interfaces_py.codecs import MessageError, decode_trajectory, encode_score
 from rcm_interfaces_py.diagnostics import Health
@@ -29,8 +28,6 @@ from std_msgs.msg import String
 
 from rcm_interfaces_py import topics as T
 from rcm_msgs.srv import ScoreTrajectory
-
-from .scorer import TrajectoryScorer
 
 PARAMETERS = {
     "checkpoint": ("", "critic checkpoint; empty = the shipped default trained on the default world"),
@@ -46,6 +43,10 @@ class CriticNode(Node):
     def __init__(self) -> None:
         super().__init__("rcm_critic")
         p = self.p = declare_parameters(self, PARAMETERS, LIMITS)
+        import torch  # with the scorer, once the parameters are checked: a bad one fails in a second
+
+        from .scorer import TrajectoryScorer
+
         torch.set_num_threads(int(p["threads"]))
         self.scorer = TrajectoryScorer(p["checkpoint"] or None, p["device"])
         self.pub_score = self.create_publisher(T.msg_class(T.SCORE), T.SCORE, T.qos(T.SCORE))

@@ -16,14 +16,13 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 from rclpy.node import Node
-from rcm_core.beam_search import BeamConfig
-from rcm_core.checkpoint import CheckpointError
+from rcm_core.beam_config import BeamConfig
 from rcm_core.conventions import MIN_KNOWN_SHARE
-from rcm_core.errors import DataError
+from rcm_core.errors import CheckpointError, DataError
 from rcm_interfaces_py.codecs import MessageError, decode_episode, decode_observation, encode_move, encode_trajectory
 from rcm_interfaces_py.diagnostics import Health
 from rcm_interfaces_py.messages import MAX_SCORE_BATCH, CompletedTrajectory, InstructionError
@@ -33,7 +32,8 @@ from std_msgs.msg import String
 from rcm_interfaces_py import topics as T
 from rcm_msgs.srv import ScoreTrajectory
 
-from .decider import WAIT_EPISODE, BeamPlanner, Decider, Decision, ScoringRequest
+if TYPE_CHECKING:  # the decider (and torch) load once the parameters are checked: a bad one fails in a second
+    from .decider import Decision, ScoringRequest
 
 UNANNOUNCED_GRACE_S = 1.0  # an observation may overtake its episode's announcement; after this it is reported
 
@@ -61,6 +61,10 @@ class NavigatorNode(Node):
     def __init__(self) -> None:
         super().__init__("rcm_navigator")
         p = self.p = declare_parameters(self, PARAMETERS, LIMITS)
+        import torch
+
+        from .decider import BeamPlanner, Decider
+
         torch.set_num_threads(int(p["threads"]))
         planner = None
         if p["decision_mode"] == "beam":
@@ -119,6 +123,8 @@ class NavigatorNode(Node):
         self.act(decision)
 
     def on_observation(self, msg) -> None:
+        from .decider import WAIT_EPISODE
+
         start = time.perf_counter()
         try:
             obs = decode_observation(msg, expected_dim=self.decider.feature_dim)
