@@ -138,7 +138,7 @@ _WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or
 _WORKERS = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
 if _WORKERS > 1:
     # The workers share the cores: each trains on its share of them. Two OpenMP pools of the trainer's
-    # default size on 2 cores spin against each other and ran the suite twice as slowly as one worker.
+    # default size (2) on 2 cores spin against each other: the suite had not ended after twice its serial time.
     import torch
 
     _THREADS = max(1, (os.cpu_count() or 1) // _WORKERS)
