@@ -60,6 +60,7 @@ bench: world
 	$(BIN)/python bench/bench_env.py --data $(DATA)/default --out bench/out/env.json
 	$(BIN)/python bench/bench_train.py --data $(DATA)/default --out bench/out/train.json
 	$(BIN)/python bench/bench_stack.py --data $(DATA)/default --out bench/out/stack.json
+	$(BIN)/python bench/bench_startup.py --data $(DATA)/default --out bench/out/startup.json
 	$(BIN)/python bench/bench_dropout.py --data $(DATA)/default --out bench/out/dropout.json
 
 # The paper's tables on the default world (3 seeds; about an hour on 2 cores).
