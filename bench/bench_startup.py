@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from rcm_bringup.launch import MODULES, Stack, free_domain_id, ros_env
+from rcm_bringup.launch import MODULES, Stack, free_domain_id, ros_env, wait_for
 from rcm_world.generate import PRESETS, generate
 
 # a parameter each node refuses (out of its range), and what the node must say
@@ -36,11 +36,11 @@ def time_to_ready(role: str, params: dict, work: Path, timeout: float = 120.0) -
     t0 = time.perf_counter()
     proc = stack.start(role, params)
     try:
-        while "ready" not in proc.output():
-            if not proc.alive() or time.perf_counter() - t0 > timeout:
-                raise SystemExit(f"bench_startup: {role} did not become ready:\n{proc.output()}")
-            time.sleep(0.01)
-        return time.perf_counter() - t0
+        wait_for(lambda: "ready" in proc.output() or not proc.alive(), timeout, period=0.01)
+        seconds = time.perf_counter() - t0
+        if "ready" not in proc.output():
+            raise SystemExit(f"bench_startup: {role} did not become ready:\n{proc.output()}")
+        return seconds
     finally:
         stack.stop_all()
 
