@@ -54,7 +54,7 @@ def test_the_contrast_pass_is_a_teacher_walk_under_the_other_words(feedback: boo
 
     # fp32: the check is of the algebra. In bf16 (precision auto on AMX / AVX512-BF16) the forward
     # passes still agree exactly, but the shared recurrence's gradient is the small difference of the
-    # two terms' gradients, each rounded to 8 bits apart or summed first: 30-90 % apart on this model.
+    # two terms' gradients, each rounded to 8 bits apart or summed first: 30-94 % apart on this model.
     ctx = Context.create(small_config(tiny_world, tmp_path, f"model.text_feedback={str(feedback).lower()}",
                                       "common.precision=fp32"))
     model = ctx.new_navigator().eval()
