@@ -82,11 +82,11 @@ def main() -> None:
         for role in ("sim", "navigator", "critic"):
             ready = [time_to_ready(role, params[role], work / str(k)) for k in range(args.runs)]
             refused = [time_to_refusal(role) for _ in range(args.runs)]
-            report[role] = {"to_ready": _summary(ready), "to_refusal": _summary(refused),
-                            "refused_parameter": BAD[role][0]}
-            print(f"{role}: ready after {statistics.median(ready):.2f} s (median of {args.runs}; "
-                  f"{min(ready):.2f}-{max(ready):.2f}), refuses {BAD[role][0]} after "
-                  f"{statistics.median(refused):.2f} s ({min(refused):.2f}-{max(refused):.2f})")
+            r, f = _summary(ready), _summary(refused)
+            report[role] = {"to_ready": r, "to_refusal": f, "refused_parameter": BAD[role][0]}
+            print(f"{role}: ready after {r['median_s']:.2f} s (median of {args.runs}; "
+                  f"{r['min_s']:.2f}-{r['max_s']:.2f}), refuses {BAD[role][0]} after "
+                  f"{f['median_s']:.2f} s ({f['min_s']:.2f}-{f['max_s']:.2f})")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
     print(f"wrote {args.out}")
