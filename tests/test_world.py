@@ -307,6 +307,34 @@ def test_extra_training_houses_leave_the_unseen_houses_as_they_were(tmp_path: Pa
     assert not after & {i["scan"] for i in items(tiny_world, "val_unseen") + items(tiny_world, "test")}
 
 
+def test_extra_unseen_houses_leave_every_other_house_as_it_was(tmp_path: Path, tiny_world: Path) -> None:
+    import subprocess
+    import sys
+    bad = subprocess.run([sys.executable, "-m", "rcm_world.generate", "--preset", "tiny", "--out", str(tmp_path / "x"),
+                          "--extra-unseen-houses", "1001"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "--extra-unseen-houses 1001" in bad.stderr
+    stats = generate(tmp_path / "w", replace(PRESETS["tiny"], extra_unseen_houses=2), seed=0, verbose=False)
+    assert stats["houses_per_role"]["val_unseen"] == PRESETS["tiny"].unseen_houses + 2
+
+    def items(folder: Path, split: str) -> list[dict]:
+        return json.loads((folder / f"R2R_{split}.json").read_text())
+
+    for split in ("train", "val_seen", "test"):  # the same houses, paths, ids and instructions
+        assert items(tmp_path / "w", split) == items(tiny_world, split)
+    before, after = items(tiny_world, "val_unseen"), items(tmp_path / "w", "val_unseen")
+    assert after[:len(before)] == before
+    new_scans = {i["scan"] for i in after[len(before):]}
+    others = {i["scan"] for i in items(tiny_world, "train") + items(tiny_world, "test")}
+    assert len(new_scans) == 2 and not new_scans & others
+    # with extra training houses as well, the extra unseen houses are the same ones
+    both = generate(tmp_path / "b", replace(PRESETS["tiny"], extra_unseen_houses=2, extra_train_houses=1), seed=0,
+                    verbose=False)
+    assert both["houses"] == stats["houses"] + 1
+    assert [i["instructions"] for i in items(tmp_path / "b", "val_unseen")[len(before):]] == \
+        [i["instructions"] for i in after[len(before):]]
+    assert {i["scan"] for i in items(tmp_path / "b", "val_unseen")} == {i["scan"] for i in after}
+
+
 def test_a_partial_listener_hears_only_its_words() -> None:
     from rcm_world.grounding import PARTIAL_LISTENERS, _pick, mask, partial_descriptions
 

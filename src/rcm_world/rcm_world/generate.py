@@ -62,6 +62,7 @@ class WorldPreset:
     render: RenderConfig = field(default_factory=RenderConfig)
     layout: LayoutConfig = field(default_factory=LayoutConfig)
     extra_train_houses: int = 0  # more training houses, drawn after the unseen ones so those stay the same
+    extra_unseen_houses: int = 0  # more val_unseen houses, drawn after every training house so those stay the same
     min_edges: int = 4
     max_edges: int = 7
     min_length: float = 5.0
@@ -69,6 +70,7 @@ class WorldPreset:
 
 
 MAX_EXTRA_TRAIN_HOUSES = 1000  # bounds the CLI override (each house takes about a second to generate)
+MAX_EXTRA_UNSEEN_HOUSES = 1000
 MAX_TRAIN_PATHS_PER_HOUSE = 4096  # bounds the CLI override (432 per house writes 31104 instructions in 47 s)
 PRESETS = {
     # world v4: 216 training paths per house, 15552 instructions, R2R's training-set size (14025); v3
@@ -83,11 +85,16 @@ PRESETS = {
 }
 
 
-def house_roles(preset: WorldPreset) -> list[str]:
-    """The split role of house index 0, 1, ...: a house's index fixes its layout, features and paths, so
-    the extra training houses come after the unseen ones, which stay those of the preset without them."""
-    return (["train"] * preset.train_houses + ["val_unseen"] * preset.unseen_houses
-            + ["test"] * preset.unseen_houses + ["train"] * preset.extra_train_houses)
+def house_plan(preset: WorldPreset) -> list[tuple[int, str]]:
+    """(house index, split role) of every house, in the order they are written. A house's index fixes
+    its layout, features and paths, so the extra training houses come after the unseen ones, and the
+    extra val_unseen houses start past the room the extra training houses may take: adding either
+    leaves every other house, path and instruction as it was."""
+    base = preset.train_houses + 2 * preset.unseen_houses
+    first_extra_unseen = base + MAX_EXTRA_TRAIN_HOUSES
+    roles = (["train"] * preset.train_houses + ["val_unseen"] * preset.unseen_houses
+             + ["test"] * preset.unseen_houses + ["train"] * preset.extra_train_houses)
+    return list(enumerate(roles)) + [(first_extra_unseen + k, "val_unseen") for k in range(preset.extra_unseen_houses)]
 
 
 def scan_id(seed: int, index: int) -> str:
@@ -164,14 +171,14 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
     for old in (out_dir / "img_features").iterdir():
         old.unlink()
     encoder = FeatureEncoder(preset.render)
-    roles = house_roles(preset)
-    n_houses = len(roles)
+    plan_of_houses = house_plan(preset)
+    roles = [role for _, role in plan_of_houses]
     splits: dict[str, list[PathRecord]] = {s: [] for s in SPLITS}
     features = []
     scans, graphs, houses, house_features = [], [], [], []
     path_id = 0
     episodes: list[tuple[int, list[int], float, list[str]]] = []  # for the grounding figures
-    for i in range(n_houses):
+    for pos, (i, role) in enumerate(plan_of_houses):
         scan = scan_id(seed, i)
         rng = np.random.default_rng([seed, i])
         lang_rng = np.random.default_rng([seed, i, 2])  # its own stream: rewording never moves a path
@@ -185,7 +192,7 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
         house_features.append(feats)
         taken: set[tuple[int, int]] = set()
         plan = [("train", preset.train_paths_per_house), ("val_seen", preset.val_seen_paths_per_house)] \
-            if roles[i] == "train" else [(roles[i], preset.unseen_paths_per_house)]
+            if role == "train" else [(role, preset.unseen_paths_per_house)]
         house_index = {vid: k for k, vid in enumerate(r.image_id for r in records)}
         for split, count in plan:
             for path, dist in sample_paths(graph, rng, count, preset, taken):
@@ -193,7 +200,7 @@ def generate(out_dir: Path, preset: WorldPreset, seed: int = 0, feature_format: 
                 heading = float(rng.uniform(0, 2 * np.pi))
                 instr = write_instructions(house, [house_index[v] for v in vids], heading, lang_rng)
                 splits[split].append(PathRecord(path_id, scan, tuple(vids), heading, tuple(instr), round(dist, 4)))
-                episodes.append((i, path, heading, instr))
+                episodes.append((pos, path, heading, instr))  # its place in `houses`
                 path_id += 1
         scans.append(scan)
         graphs.append(graph)
@@ -291,6 +298,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="override the preset's training paths per house (216 in default; val_seen is redrawn)")
     ap.add_argument("--extra-train-houses", type=int, default=None,
                     help="training houses beyond the preset's (drawn after its unseen houses, which stay the same)")
+    ap.add_argument("--extra-unseen-houses", type=int, default=None,
+                    help="val_unseen houses beyond the preset's (drawn after every other house, which stay the same)")
     ap.add_argument("--format", choices=("tsv", "hdf5"), default="tsv")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -312,6 +321,12 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
         preset = replace(preset, extra_train_houses=args.extra_train_houses)
+    if args.extra_unseen_houses is not None:
+        if not 0 <= args.extra_unseen_houses <= MAX_EXTRA_UNSEEN_HOUSES:
+            print(f"rcm_world: --extra-unseen-houses {args.extra_unseen_houses} is outside "
+                  f"0..{MAX_EXTRA_UNSEEN_HOUSES}", file=sys.stderr)
+            return 2
+        preset = replace(preset, extra_unseen_houses=args.extra_unseen_houses)
     try:
         generate(args.out, preset, args.seed, args.format, verbose=not args.quiet)
     except (OSError, DataError, ValueError) as e:
