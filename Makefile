@@ -11,7 +11,7 @@ export ROS_DOMAIN_ID ?= $(shell echo $$(( $$$$ % 90 + 10 )))
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: all install demo test world baselines bench results results-long lint clean colcon
+.PHONY: all install demo test world world-v4 baselines bench results results-long lint clean colcon
 
 all: install
 
@@ -43,6 +43,12 @@ $(DATA)/default/stats.json: $(VENV)/.installed
 
 world: $(DATA)/default/stats.json
 
+# world v4 (the default before v5 added 38 val_unseen houses; every house of it is v5's): pipeline v12's world
+$(DATA)/v4/stats.json: $(VENV)/.installed
+	$(BIN)/rcm_world --preset default --extra-unseen-houses 0 --out $(DATA)/v4
+
+world-v4: $(DATA)/v4/stats.json
+
 baselines: world
 	$(BIN)/rcm_baselines --data $(DATA)/default --out results/baselines
 
@@ -63,14 +69,15 @@ bench: world
 	$(BIN)/python bench/bench_startup.py --data $(DATA)/default --out bench/out/startup.json
 	$(BIN)/python bench/bench_dropout.py --data $(DATA)/default --out bench/out/dropout.json
 
-# The paper's tables on the default world (3 seeds; about an hour on 2 cores).
+# The paper's tables on the default world (3 seeds; about an hour each on 2 cores): pipeline v13, the
+# v7 schedule on world v5; resumes per seed and stage, and takes a seed kept in results/v13/seedN/
 results: world
-	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/v7 --seeds 0 1 2 --results results/v7 --set rl.iterations=600 --set rl.patience=100
+	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/v13 --seeds 0 1 2 --results results/v13 --set rl.iterations=600 --set rl.patience=100
 
-# pipeline v12's schedule (140-160 min a seed on 2 cores with AMX bf16); resumes per seed and stage,
-# and takes a seed kept in results/v12/seedN/ without training it again
-results-long: world
-	$(BIN)/rcm_train pipeline --schedule long --data $(DATA)/default --out runs/v12 --seeds 0 1 2 --results results/v12
+# pipeline v12's schedule on its world, v4 (140-160 min a seed on 2 cores with AMX bf16); resumes per
+# seed and stage, and takes a seed kept in results/v12/seedN/ without training it again
+results-long: world-v4
+	$(BIN)/rcm_train pipeline --schedule long --data $(DATA)/v4 --out runs/v12 --seeds 0 1 2 --results results/v12
 
 lint: install
 	$(BIN)/ruff check src tests bench tools

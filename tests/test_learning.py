@@ -457,7 +457,8 @@ def test_stages_train_on_the_tiny_world(tiny_world: Path, tmp_path: Path) -> Non
     rl = train_rl(ctx, nav, critic, "rl")
     assert np.isfinite(rl.best_score)
     result, explored = train_sil(ctx, nav, critic, "sil_unseen", "val_unseen")
-    assert explored["explored"] == len(ctx.dataset.splits["val_unseen"]) and result.iterations == 3
+    n = len(ctx.dataset.splits["val_unseen"])
+    assert explored["explored"] == n and result.iterations == explored["iterations"] == round(12 * n / min(16, n))
 
 
 def test_the_rl_command_trains_on_speaker_augmented_paths_only_with_augment(
@@ -767,7 +768,7 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     sets = [f"--set={s}" for s in (*SMALL_MODEL, "common.batch_size=16", "common.progress=false",
                                    "common.eval_every=2", "critic.iterations=2", "supervised.iterations=2",
                                    "rl.iterations=2", "sil.iterations=2", "sil.explore_limit=8",
-                                   "augment.paths_per_house=2")]
+                                   "sil.unseen_passes=0", "augment.paths_per_house=2")]
     argv = ["pipeline", "--data", str(tiny_world), "--out", str(tmp_path / "runs"), "--seeds", "0", "1",
             "--results", str(tmp_path / "results"), *sets]
     assert main(argv) == 0
@@ -1411,7 +1412,8 @@ def test_sil_rounds_keep_each_instructions_best_trajectory_of_any_round(tiny_wor
     assert merge({"x": b}, {"x": a}) == {"x": b} and merge({"x": a}, {"x": c}) == {"x": a}  # ties keep the earlier
 
     def run(rounds: int, out: Path):
-        ctx = Context.create(small_config(tiny_world, out, "sil.iterations=4", "sil.samples=3", f"sil.rounds={rounds}"))
+        ctx = Context.create(small_config(tiny_world, out, "sil.iterations=4", "sil.samples=3", f"sil.rounds={rounds}",
+                                          "sil.unseen_passes=0"))
         nav = ctx.load_navigator(tiny_models["navigator"])
         result, info = train_sil(ctx, nav, ctx.load_critic(tiny_models["critic"]), "sil", "val_unseen")
         logged = [json.loads(line) for line in (out / "sil.log.jsonl").read_text().splitlines()]
@@ -1428,6 +1430,44 @@ def test_sil_rounds_keep_each_instructions_best_trajectory_of_any_round(tiny_wor
     assert any(not torch.equal(p, q) for p, q in zip(nav1.state_dict().values(), nav3.state_dict().values()))
     with pytest.raises(ValueError, match="sil.rounds"):
         load_config(sets=["sil.rounds=0"])
+
+
+def test_sil_unseen_explores_its_whole_split_and_imitates_it_for_a_number_of_passes(
+        tiny_world: Path, tiny_models: dict, tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.progress import seed_progress
+    from rcm_trainer.sil import fine_tune_iterations, train_sil
+
+    from rcm_trainer.config import SILConfig, load_config
+
+    default = SILConfig()
+    # world v5's val_unseen (2376 instructions) and world v4's (324), batches of 64
+    assert fine_tune_iterations(default, True, 2376, 64) == 446
+    assert fine_tune_iterations(default, True, 324, 64) == 61
+    assert fine_tune_iterations(default, False, 2376, 64) == default.iterations  # SIL (train): its cap
+    assert fine_tune_iterations(SILConfig(unseen_passes=0.0), True, 2376, 64) == default.iterations
+
+    def run(split: str, out: Path, *sets: str):
+        cfg = small_config(tiny_world, out, "sil.iterations=3", "sil.samples=2", "sil.explore_limit=5", *sets)
+        ctx = Context.create(cfg)
+        result, info = train_sil(ctx, ctx.load_navigator(tiny_models["navigator"]),
+                                 ctx.load_critic(tiny_models["critic"]), "sil_unseen_val", split)
+        return ctx, result, info
+
+    ctx, result, info = run("val_unseen", tmp_path / "u", "sil.unseen_passes=2")
+    n = len(ctx.dataset.splits["val_unseen"])
+    assert info["explored"] == n > 5  # explore_limit is SIL (train)'s
+    assert info["iterations"] == result.iterations == round(2 * n / min(16, n))  # two passes of the buffer
+    # `rcm_train progress` reads the cap from the exploration's record, not from sil.iterations
+    phase = next(p for p in seed_progress(ctx.cfg, tmp_path / "u")["phases"] if p["name"] == "sil_unseen_val")
+    assert phase["cap"] == info["iterations"] != 3
+    _, limited, info = run("val_unseen", tmp_path / "l", "sil.unseen_passes=0", "sil.unseen_explore_limit=4")
+    assert info["explored"] == 4 and limited.iterations == 3
+    _, trained, info = run("train", tmp_path / "t", "sil.unseen_passes=2")
+    assert info["explored"] == 5 and info["iterations"] == 3  # SIL (train): explore_limit, sil.iterations
+    for bad in ("sil.unseen_passes=-1", "sil.unseen_explore_limit=-2"):
+        with pytest.raises(ValueError, match=bad.split("=")[0]):
+            load_config(sets=[bad])
 
 
 def test_sampling_temperature_sharpens_towards_greedy_and_is_checked(tiny_world: Path, tiny_models: dict,

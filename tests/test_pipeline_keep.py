@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 from rcm_trainer.cli import _take_kept_seed, main
-from rcm_trainer.pipeline import run_seed, trained_config
+from rcm_trainer.pipeline import WORLD_V4, run_seed, trained_config, world_fingerprint
 
 from rcm_trainer.config import load_config
 
@@ -92,7 +92,32 @@ def test_the_kept_v12_seeds_match_the_long_schedule() -> None:
     config = trained_config(load_config(schedule="long"))
     for summary in sorted(KEPT.glob("seed*/summary.json")):
         assert json.loads(summary.read_text())["config"] == config, summary
+    assert trained_config(load_config(schedule="long"), WORLD_V4) == config  # they ran on world v4
     # a key added since is left out only at its earlier behaviour: any other value is recorded
     assert "select" not in config["critic"]
     other = trained_config(load_config(sets=["critic.select=near_miss_win"], schedule="long"))
     assert other["critic"]["select"] == "near_miss_win" and other != config
+
+
+@pytest.mark.skipif(not (KEPT / "seed0" / "summary.json").exists(), reason="results/v12 is not in this tree")
+def test_a_seed_kept_from_another_world_is_trained_again(tmp_path: Path, tiny_world: Path,
+                                                         capsys: pytest.CaptureFixture) -> None:
+    """common.data is a path, and world v5 took world v4's: the splits' fingerprint tells them apart."""
+    world = world_fingerprint(tiny_world)
+    assert world == world_fingerprint(tiny_world) and len(world) == 16 and world != WORLD_V4
+    assert world_fingerprint(tmp_path / "no_world") is None
+    (tmp_path / "w").mkdir()
+    for split in ("train", "val_seen", "val_unseen", "test"):
+        shutil.copyfile(tiny_world / f"R2R_{split}.json", tmp_path / "w" / f"R2R_{split}.json")
+    assert world_fingerprint(tmp_path / "w") == world
+    (tmp_path / "w" / "R2R_test.json").write_text("[]")
+    assert world_fingerprint(tmp_path / "w") != world
+    runs, res = tmp_path / "runs", tmp_path / "res"
+    _copy_kept(res, (0,))  # records world v4's configuration (no fingerprint)
+    config = trained_config(load_config(schedule="long"), world)
+    assert config["world"] == world
+    _take_kept_seed(runs / "seed0", res / "seed0", config)
+    assert "trained on another world" in capsys.readouterr().out
+    assert not (runs / "seed0" / "summary.json").exists()
+    _take_kept_seed(runs / "seed0", res / "seed0", trained_config(load_config(schedule="long"), WORLD_V4))
+    assert (runs / "seed0" / "summary.json").exists()

@@ -54,6 +54,7 @@ def test_default_world_statistics_are_r2r_like(default_world: tuple[Path, dict])
     assert 4 <= s["path_edges"] <= 7 and 5 <= s["path_length_m"] <= 20
     assert 20 <= s["words_per_instruction"] <= 35
     assert s["vocab_all"] >= 600
+    assert 0.9 <= s["paths"]["val_unseen"] / 783 <= 1.1  # R2R's val_unseen: 783 paths (world v5)
     probe, standardised = s["appearance_probe"], s["appearance_probe_standardised"]
     assert standardised["unseen_viewpoints"] == probe["unseen_viewpoints"] > 0
     assert 0 <= standardised["unseen_pct"] <= 100

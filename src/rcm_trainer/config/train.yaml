@@ -85,6 +85,8 @@ sil:
   samples: 10
   explore_split: train
   explore_limit: 384
+  unseen_explore_limit: 0
+  unseen_passes: 12.0
   speaker_weight: 1.0
   temperature: 1.0
   rounds: 1

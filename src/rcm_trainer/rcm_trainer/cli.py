@@ -300,12 +300,12 @@ def export(path: Path, kind: str, out: Path) -> int:
 
 
 def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") -> int:
-    from .pipeline import run_seed, selected_iterations, trained_config
+    from .pipeline import run_seed, selected_iterations, trained_config, world_fingerprint
     from .report import write_tables
 
     t0 = time.perf_counter()
     base = Path(cfg.common.out)
-    config, done = trained_config(cfg), []
+    config, done = trained_config(cfg, world_fingerprint(Path(cfg.common.data))), []
     for seed in seeds:
         run, kept = base / f"seed{seed}", results_dir / f"seed{seed}"
         _take_kept_seed(run, kept, config)
@@ -373,7 +373,9 @@ def _take_kept_seed(run: Path, kept: Path, config: dict) -> None:
                   f"and this configuration: taken from there")
         return
     if recorded != config:
-        why = "records no configuration" if recorded is None else "was trained with another configuration"
+        why = ("records no configuration" if recorded is None else
+               "was trained on another world (its splits' fingerprint differs)"
+               if recorded.get("world") != config.get("world") else "was trained with another configuration")
         print(f"{label} {kept / 'summary.json'} {why}: the seed is trained (delete that file to silence this)")
         return
     run.mkdir(parents=True, exist_ok=True)

@@ -174,7 +174,12 @@ class SILConfig:
     lr: float = 1e-4  # the paper's 1e-5 raised for the same budget reason as rl.lr
     samples: int = 10  # trajectories sampled per instruction
     explore_split: str = "train"  # "train" = SIL (train); val_unseen / test = SIL (unseen)
-    explore_limit: int = 384  # instructions explored (0 = all of the split)
+    explore_limit: int = 384  # training instructions SIL (train) explores (0 = all)
+    unseen_explore_limit: int = 0  # instructions SIL (unseen) explores (0 = all of the split, as the paper)
+    # SIL (unseen) fine-tunes for round(passes x explored / batch) iterations (0 = `iterations`): 12 passes
+    # are world v4's 60 iterations over 324 instructions and reach the plateau of the curve over 2376
+    # (docs/experiments.md, v31); SIL (train) stops early within `iterations`
+    unseen_passes: float = 12.0
     # lambda of the kept trajectory's ranking, lambda log p_critic + (1 - lambda) log pi: 1 = the paper
     # (the best R_intr); below 1 a deviation, beam search's re-ranking (sil.py)
     speaker_weight: float = 1.0
@@ -251,7 +256,8 @@ CRITIC_SELECT = ("perplexity", "near_miss_win")  # critic.select: what the criti
 # long: pipeline v12's schedule (docs/experiments.md, "Pipeline v12"): the speaker of v11 (weight
 # decay 0, dropout 0.2, 3000 iterations) and every supervised stage at weight decay 0, 3000
 # iterations, turn dropout 0.5. It lifts val_seen SR from about 50 to 60 and more, and costs 140-160
-# minutes a seed on 2 cores, so it is outside the one-hour budget the defaults keep.
+# minutes a seed on 2 cores, so it is outside the one-hour budget the defaults keep. It ran on world v4
+# (`make results-long` writes it), so its SIL (unseen) is v4's: 60 iterations over at most 384 instructions.
 SCHEDULES: dict[str, dict[str, dict[str, Any]]] = {
     "default": {},
     "quick": {"common": {"eval_every": 25},
@@ -259,10 +265,12 @@ SCHEDULES: dict[str, dict[str, dict[str, Any]]] = {
               "augment": {"paths_per_house": 6},
               "supervised": {"iterations": 150, "patience": 3},
               "rl": {"iterations": 25, "patience": 2},
-              "sil": {"iterations": 10, "explore_limit": 96, "patience": 2}},
+              "sil": {"iterations": 10, "explore_limit": 96, "unseen_explore_limit": 96, "unseen_passes": 0.0,
+                      "patience": 2}},
     "long": {"critic": {"iterations": 3000, "patience": 100, "weight_decay": 0.0, "dropout": 0.2},
              "supervised": {"iterations": 3000, "patience": 100, "weight_decay": 0.0, "turn_dropout": 0.5},
-             "rl": {"iterations": 600, "patience": 100}},
+             "rl": {"iterations": 600, "patience": 100},
+             "sil": {"unseen_explore_limit": 384, "unseen_passes": 0.0}},  # v12's SIL (unseen), world v4's
 }
 
 
@@ -301,6 +309,11 @@ def check_ranges(cfg: TrainConfig) -> TrainConfig:
         p = getattr(cfg, key).env_dropout
         if not 0.0 <= p < 1.0:
             raise ValueError(f"{key}.env_dropout must be in [0, 1), got {p}")
+    if not 0.0 <= cfg.sil.unseen_passes <= 1000.0:
+        raise ValueError(f"sil.unseen_passes must be in [0, 1000], got {cfg.sil.unseen_passes}")
+    if cfg.sil.explore_limit < 0 or cfg.sil.unseen_explore_limit < 0:
+        raise ValueError(f"sil.explore_limit and sil.unseen_explore_limit must be >= 0 (0 = all), got "
+                         f"{cfg.sil.explore_limit} and {cfg.sil.unseen_explore_limit}")
     if not 1 <= cfg.sil.rounds <= 100:
         raise ValueError(f"sil.rounds must be in 1..100, got {cfg.sil.rounds}")
     if not 0.0 <= cfg.sil.speaker_weight <= 1.0:

@@ -15,6 +15,7 @@ takes a seed from there when its run directory is gone and the summary records t
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import time
 from dataclasses import replace
@@ -57,16 +58,39 @@ MACHINE_KEYS = ("data", "out", "seed", "device", "threads", "precision", "progre
 # the record while they hold it, so earlier summaries (results/v12/) still match what they trained.
 ADDED_KEYS: dict[str, dict[str, object]] = {"common": {"vocabulary": ""},
                                              "critic": {"select": "perplexity", "select_split": "val_seen"},
-                                             "supervised": {"names_contrast": 0.0, "names_contrast_swaps": 0}}
+                                             "supervised": {"names_contrast": 0.0, "names_contrast_swaps": 0},
+                                             # before them SIL (unseen) explored explore_limit (384) and ran iterations
+                                             "sil": {"unseen_explore_limit": 384, "unseen_passes": 0.0}}
 
 
-def trained_config(cfg: TrainConfig) -> dict:
-    """The configuration a seed is trained with, as its summary records it: all but MACHINE_KEYS, and
-    ADDED_KEYS while at their earlier behaviour."""
+# world v4's fingerprint (`rcm_world --preset default --extra-unseen-houses 0`): the seeds kept before
+# fingerprints were recorded (results/v12/ and earlier) were trained on it and record none
+WORLD_V4 = "2d75a22990264d57"
+SPLIT_FILES = ("train", "val_seen", "val_unseen", "test")
+
+
+def world_fingerprint(data: Path) -> str | None:
+    """The first 16 hex digits of sha256 over the four split files: the houses, paths and instructions
+    a seed is trained, selected and reported on (common.data is a path, which two worlds may share).
+    None when a split file is missing."""
+    h = hashlib.sha256()
+    for split in SPLIT_FILES:
+        path = Path(data) / f"R2R_{split}.json"
+        if not path.is_file():
+            return None
+        h.update(split.encode() + b"\0" + path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def trained_config(cfg: TrainConfig, world: str | None = None) -> dict:
+    """The configuration a seed is trained with, as its summary records it: all but MACHINE_KEYS,
+    ADDED_KEYS while at their earlier behaviour, and the `world` fingerprint unless it is world v4's."""
     out = cfg.to_dict()
     out["common"] = {k: v for k, v in out["common"].items() if k not in MACHINE_KEYS}
     for stage, keys in ADDED_KEYS.items():
         out[stage] = {k: v for k, v in out[stage].items() if k not in keys or v != keys[k]}
+    if world is not None and world != WORLD_V4:
+        out["world"] = world
     return out
 
 
@@ -206,7 +230,7 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
     rows["+ beam search"] = {"test": evaluate(parse_results(None, beam_results), ctx.dataset, "test")[0]}
     (ctx.out / "beam_test_results.json").write_text(json.dumps(beam_results))
     out = {"seed": seed, "rows": rows, "language": language, "timings": timings, "stages": _jsonable(info),
-           "config": trained_config(cfg)}
+           "config": trained_config(cfg, world_fingerprint(Path(cfg.common.data)))}
     (ctx.out / "summary.json").write_text(json.dumps(out, indent=1))
     return out
 

@@ -7,7 +7,8 @@ state), the iterations each stage has left (at most to its cap; at least to its 
 evaluation improves from here on), and the seconds per iteration over the stage's last iterations,
 evaluations included and pauses left out. It reads logs and file names only, never a model, so it is
 quick while the run goes on. The caps come from the configuration the run was started with, given the
-same way (`--schedule`, `--set`).
+same way (`--schedule`, `--set`); SIL (unseen)'s, which `sil.unseen_passes` sizes to its buffer, from
+the record its exploration logs (until then, `sil.iterations`).
 """
 
 from __future__ import annotations
@@ -68,6 +69,12 @@ def read_fit_log(path: Path) -> list[dict]:
             "loss" in rec or any(k.startswith("val_") for k in rec))]
 
 
+def exploration_caps(path: Path) -> dict[int, int]:
+    """Round -> the iterations SIL's exploration record says that round fine-tunes for."""
+    return {rec["round"]: rec["iterations"] for rec in stage_log.read(path)
+            if isinstance(rec.get("round"), int) and isinstance(rec.get("iterations"), int) and "explored" in rec}
+
+
 def measure(phase: Phase, records: list[dict], eval_every: int, finished: bool) -> Phase:
     """Fill `phase` from its log records; `finished`: the stage's checkpoint exists."""
     if records:
@@ -105,7 +112,9 @@ def seed_progress(cfg: TrainConfig, run: Path) -> dict:
     phases: list[Phase] = []
     for stage, section in stage_log.PIPELINE_STAGES:
         finished = (run / f"{stage}.pt").exists()
-        for phase in stage_phases(cfg, stage, section):
+        logged_caps = exploration_caps(run / f"{stage}.log.jsonl") if section == "sil" else {}
+        for k, phase in enumerate(stage_phases(cfg, stage, section), start=1):
+            phase.cap = logged_caps.get(k, phase.cap)
             phases.append(measure(phase, read_fit_log(run / f"{phase.name}.log.jsonl"), cfg.common.eval_every,
                                   finished))
     # a phase not measured yet takes the mean rate its config section ran at in this seed

@@ -14,9 +14,10 @@ With `sil.rounds` R > 1 (a deviation; 1 = one exploration, as the pipeline alway
 fine-tuning alternate R times: each round explores with the policy the last round left, and the buffer
 keeps per instruction the trajectory with the best R_intr found in any round (self-imitation's
 best-so-far buffer), so later rounds imitate walks at least as well matched as the first round's.
-SIL (train) explores train instructions and stops early on the selection split; SIL (unseen) explores
-val_unseen or test instructions and runs a fixed number of iterations, since model selection on the
-explored split would read its goals.
+SIL (train) explores `explore_limit` train instructions and stops early on the selection split; SIL
+(unseen) explores val_unseen or test instructions (all of them by default) and runs a fixed number of
+iterations, `unseen_passes` passes over its buffer, since model selection on the explored split would
+read its goals.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from rcm_core.dataset import Episode
 from rcm_core.model import Navigator
 from rcm_core.rollout import NavigatorAgent, Rollout
 
+from .config import SILConfig
 from .context import Context, FitResult, batches, fit
 from .critic_stage import critic_scores
 from .supervised import selection_score
@@ -113,13 +115,23 @@ def merge(buffer: dict[str, BufferEntry], found: dict[str, BufferEntry]) -> dict
     return out
 
 
+def fine_tune_iterations(cfg: SILConfig, unseen: bool, explored: int, batch: int) -> int:
+    """SIL (unseen) imitates its buffer for `unseen_passes` passes, so a larger split gets as many
+    looks at each of its walks; SIL (train) and `unseen_passes` 0 run `iterations` (SIL (train) stops
+    early within them)."""
+    if not unseen or cfg.unseen_passes <= 0 or explored == 0:
+        return cfg.iterations
+    return max(1, round(cfg.unseen_passes * explored / max(batch, 1)))
+
+
 def train_sil(ctx: Context, model: Navigator, critic: MatchingCritic, stage: str, split: str) -> tuple[FitResult, dict]:
     cfg = ctx.cfg.sil
     episodes = ctx.dataset.splits[split]
-    if cfg.explore_limit and len(episodes) > cfg.explore_limit:
-        pick = ctx.rng(stage).choice(len(episodes), cfg.explore_limit, replace=False)
-        episodes = [episodes[int(i)] for i in sorted(pick)]
     unseen = split != "train"
+    limit = cfg.unseen_explore_limit if unseen else cfg.explore_limit
+    if limit and len(episodes) > limit:
+        pick = ctx.rng(stage).choice(len(episodes), limit, replace=False)
+        episodes = [episodes[int(i)] for i in sorted(pick)]
     buffer: dict[str, BufferEntry] = {}
     results: list[FitResult] = []
     info: dict = {}
@@ -131,12 +143,14 @@ def train_sil(ctx: Context, model: Navigator, critic: MatchingCritic, stage: str
         buffer = merge(buffer, found)
         entries = list(buffer.values())
         scores = np.array([b.score for b in entries])
+        batch = min(ctx.cfg.common.batch_size, len(entries))
+        iterations = fine_tune_iterations(cfg, unseen, len(entries), batch)
         info = {"explored": len(entries), "mean_best_r_intr": float(scores.mean()) if len(scores) else 0.0,
-                "rounds": cfg.rounds, "round": k + 1, "replaced": replaced}
+                "rounds": cfg.rounds, "round": k + 1, "replaced": replaced, "iterations": iterations}
         ctx.log(stage, {"stage": stage, **info})
         agent = ctx.agent(model)
-        it = batches(entries, min(ctx.cfg.common.batch_size, len(entries)), ctx.rng(name + "/batches"))
-        results.append(fit(ctx, name, model, cfg.lr, cfg.iterations, cfg.patience,
+        it = batches(entries, batch, ctx.rng(name + "/batches"))
+        results.append(fit(ctx, name, model, cfg.lr, iterations, cfg.patience,
                            lambda _, agent=agent, it=it: (sil_loss(agent, ctx, next(it)), {}),
                            None if unseen else (lambda: selection_score(ctx, model)), "spl",
                            weight_decay=cfg.weight_decay, streams={"batches": it}))

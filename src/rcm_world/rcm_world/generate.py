@@ -73,11 +73,12 @@ MAX_EXTRA_TRAIN_HOUSES = 1000  # bounds the CLI override (each house takes about
 MAX_EXTRA_UNSEEN_HOUSES = 1000
 MAX_TRAIN_PATHS_PER_HOUSE = 4096  # bounds the CLI override (432 per house writes 31104 instructions in 47 s)
 PRESETS = {
-    # world v4: 216 training paths per house, 15552 instructions, R2R's training-set size (14025); v3
-    # had 72, v2 24. The houses, features and unseen splits are v2's; what each version changed is
-    # measured in docs/experiments.md
+    # world v5: v4 and 38 more val_unseen houses, 792 val_unseen paths, R2R's 783 (v4's 108 paths could
+    # not tell a gain of 5 points from none); every house of v4 is as it was. v4: 216 training paths per
+    # house, 15552 instructions, R2R's training-set size (14025); v3 had 72, v2 24. The houses and
+    # features are v2's; what each version changed is measured in docs/experiments.md
     "default": WorldPreset("default", train_houses=24, unseen_houses=6, train_paths_per_house=216,
-                           val_seen_paths_per_house=4, unseen_paths_per_house=18),
+                           val_seen_paths_per_house=4, unseen_paths_per_house=18, extra_unseen_houses=38),
     "tiny": WorldPreset("tiny", train_houses=3, unseen_houses=1, train_paths_per_house=6,
                         val_seen_paths_per_house=2, unseen_paths_per_house=4,
                         render=RenderConfig(feature_dim=32, hidden_dim=64),
@@ -299,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--extra-train-houses", type=int, default=None,
                     help="training houses beyond the preset's (drawn after its unseen houses, which stay the same)")
     ap.add_argument("--extra-unseen-houses", type=int, default=None,
-                    help="val_unseen houses beyond the preset's (drawn after every other house, which stay the same)")
+                    help="val_unseen houses beyond the first (38 in default; 0 writes world v4); other houses stay")
     ap.add_argument("--format", choices=("tsv", "hdf5"), default="tsv")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
