@@ -288,17 +288,23 @@ def test_cli_sets_the_training_paths_per_house(tmp_path: Path) -> None:
     assert len(train) == 9 * houses  # one R2R item (path) per sampled path; the preset draws 6
 
 
-def test_extra_training_houses_leave_the_unseen_houses_as_they_were(tmp_path: Path, tiny_world: Path) -> None:
+def items(folder: Path, split: str) -> list[dict]:
+    """The R2R items (one per path) of a world's split file."""
+    return json.loads((folder / f"R2R_{split}.json").read_text())
+
+
+def _bad_override(tmp_path: Path, option: str, value: str) -> None:
     import subprocess
     import sys
     bad = subprocess.run([sys.executable, "-m", "rcm_world.generate", "--preset", "tiny", "--out", str(tmp_path / "x"),
-                          "--extra-train-houses", "-1"], capture_output=True, text=True)
-    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "--extra-train-houses -1" in bad.stderr
+                          option, value], capture_output=True, text=True)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and f"{option} {value}" in bad.stderr
+
+
+def test_extra_training_houses_leave_the_unseen_houses_as_they_were(tmp_path: Path, tiny_world: Path) -> None:
+    _bad_override(tmp_path, "--extra-train-houses", "-1")
     stats = generate(tmp_path / "w", replace(PRESETS["tiny"], extra_train_houses=2), seed=0, verbose=False)
     assert stats["houses_per_role"]["train"] == PRESETS["tiny"].train_houses + 2
-
-    def items(folder: Path, split: str) -> list[dict]:
-        return json.loads((folder / f"R2R_{split}.json").read_text())
 
     for split in ("val_unseen", "test"):  # the same houses, paths and instructions
         assert items(tmp_path / "w", split) == items(tiny_world, split)
@@ -309,16 +315,9 @@ def test_extra_training_houses_leave_the_unseen_houses_as_they_were(tmp_path: Pa
 
 
 def test_extra_unseen_houses_leave_every_other_house_as_it_was(tmp_path: Path, tiny_world: Path) -> None:
-    import subprocess
-    import sys
-    bad = subprocess.run([sys.executable, "-m", "rcm_world.generate", "--preset", "tiny", "--out", str(tmp_path / "x"),
-                          "--extra-unseen-houses", "1001"], capture_output=True, text=True)
-    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "--extra-unseen-houses 1001" in bad.stderr
+    _bad_override(tmp_path, "--extra-unseen-houses", "1001")
     stats = generate(tmp_path / "w", replace(PRESETS["tiny"], extra_unseen_houses=2), seed=0, verbose=False)
     assert stats["houses_per_role"]["val_unseen"] == PRESETS["tiny"].unseen_houses + 2
-
-    def items(folder: Path, split: str) -> list[dict]:
-        return json.loads((folder / f"R2R_{split}.json").read_text())
 
     for split in ("train", "val_seen", "test"):  # the same houses, paths, ids and instructions
         assert items(tmp_path / "w", split) == items(tiny_world, split)

@@ -305,29 +305,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     preset = PRESETS[args.preset]
-    if args.feature_dim is not None:
-        if not 1 <= args.feature_dim <= 16384:
-            print(f"rcm_world: --feature-dim {args.feature_dim} is outside 1..16384", file=sys.stderr)
+    # (option, value, lowest, highest, how it changes the preset)
+    overrides = [
+        ("--feature-dim", args.feature_dim, 1, 16384,
+         lambda p, v: replace(p, render=replace(p.render, feature_dim=v))),
+        ("--train-paths-per-house", args.train_paths_per_house, 1, MAX_TRAIN_PATHS_PER_HOUSE,
+         lambda p, v: replace(p, train_paths_per_house=v)),
+        ("--extra-train-houses", args.extra_train_houses, 0, MAX_EXTRA_TRAIN_HOUSES,
+         lambda p, v: replace(p, extra_train_houses=v)),
+        ("--extra-unseen-houses", args.extra_unseen_houses, 0, MAX_EXTRA_UNSEEN_HOUSES,
+         lambda p, v: replace(p, extra_unseen_houses=v)),
+    ]
+    for option, value, lo, hi, apply in overrides:
+        if value is None:
+            continue
+        if not lo <= value <= hi:
+            print(f"rcm_world: {option} {value} is outside {lo}..{hi}", file=sys.stderr)
             return 2
-        preset = replace(preset, render=replace(preset.render, feature_dim=args.feature_dim))
-    if args.train_paths_per_house is not None:
-        if not 1 <= args.train_paths_per_house <= MAX_TRAIN_PATHS_PER_HOUSE:
-            print(f"rcm_world: --train-paths-per-house {args.train_paths_per_house} is outside "
-                  f"1..{MAX_TRAIN_PATHS_PER_HOUSE}", file=sys.stderr)
-            return 2
-        preset = replace(preset, train_paths_per_house=args.train_paths_per_house)
-    if args.extra_train_houses is not None:
-        if not 0 <= args.extra_train_houses <= MAX_EXTRA_TRAIN_HOUSES:
-            print(f"rcm_world: --extra-train-houses {args.extra_train_houses} is outside 0..{MAX_EXTRA_TRAIN_HOUSES}",
-                  file=sys.stderr)
-            return 2
-        preset = replace(preset, extra_train_houses=args.extra_train_houses)
-    if args.extra_unseen_houses is not None:
-        if not 0 <= args.extra_unseen_houses <= MAX_EXTRA_UNSEEN_HOUSES:
-            print(f"rcm_world: --extra-unseen-houses {args.extra_unseen_houses} is outside "
-                  f"0..{MAX_EXTRA_UNSEEN_HOUSES}", file=sys.stderr)
-            return 2
-        preset = replace(preset, extra_unseen_houses=args.extra_unseen_houses)
+        preset = apply(preset, value)
     try:
         generate(args.out, preset, args.seed, args.format, verbose=not args.quiet)
     except (OSError, DataError, ValueError) as e:
