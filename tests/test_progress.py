@@ -56,7 +56,7 @@ def test_progress_reads_a_resumed_stage_and_estimates_what_is_left(tmp_path: Pat
 
 def test_progress_early_stopped_and_fixed_length_stages(tmp_path: Path) -> None:
     cfg = load_config(sets=["common.eval_every=10", "rl.iterations=100", "rl.patience=2", "sil.iterations=5",
-                            "sil.rounds=2"])
+                            "sil.rounds=2", "sil.unseen_passes=0"])
     run = tmp_path / "seed0"
     run.mkdir()
     # rl_rcm's evaluations never beat iteration 10: two without a gain stop it at 30, before its cap
@@ -96,3 +96,24 @@ def test_progress_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     (out / "seed1" / "critic.log.jsonl").write_text('not json\n{"time": 1, "iteration": 1, "loss": 1}\n')
     assert main(["progress", "--out", str(out)]) == 1
     assert "critic.log.jsonl:1: not a JSON record" in capsys.readouterr().err
+
+
+def test_sil_unseen_caps_come_from_its_split_before_its_exploration_logs_them(tmp_path: Path,
+                                                                             tiny_world: Path) -> None:
+    import json as _json
+    cfg = load_config(sets=[f"common.data={tiny_world}", "common.batch_size=16", "sil.iterations=5",
+                            "sil.unseen_passes=3"])
+    run = tmp_path / "seed0"
+    run.mkdir()
+    caps = {p["name"]: p["cap"] for p in seed_progress(cfg, run)["phases"]}
+    n = {s: sum(len(i["instructions"]) for i in _json.loads((tiny_world / f"R2R_{s}.json").read_text()))
+         for s in ("val_unseen", "test")}
+    assert caps["sil_unseen_val"] == round(3 * n["val_unseen"] / min(16, n["val_unseen"])) != 5
+    assert caps["sil_unseen_test"] == round(3 * n["test"] / min(16, n["test"]))
+    assert caps["sil_train"] == 5  # early-stopped within sil.iterations
+    # once the exploration has logged its length, that is the cap; without the split, sil.iterations
+    (run / "sil_unseen_val.log.jsonl").write_text(_json.dumps({"time": 1.0, "stage": "sil_unseen_val", "explored": 7,
+                                                               "round": 1, "iterations": 9}) + "\n")
+    elsewhere = load_config(sets=[f"common.data={tmp_path / 'none'}", "sil.iterations=5"])
+    caps = {p["name"]: p["cap"] for p in seed_progress(elsewhere, run)["phases"]}
+    assert caps["sil_unseen_val"] == 9 and caps["sil_unseen_test"] == 5

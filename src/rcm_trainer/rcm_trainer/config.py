@@ -190,6 +190,14 @@ class SILConfig:
     patience: int = 4
     weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
 
+    def fit_iterations(self, unseen: bool, explored: int, batch: int) -> int:
+        """SIL (unseen) imitates its buffer for `unseen_passes` passes, so a larger split gets as many
+        looks at each of its walks; SIL (train) and `unseen_passes` 0 run `iterations` (SIL (train)
+        stops early within them)."""
+        if not unseen or self.unseen_passes <= 0 or explored <= 0:
+            return self.iterations
+        return max(1, round(self.unseen_passes * explored / max(batch, 1)))
+
 
 @dataclass
 class InferenceConfig:

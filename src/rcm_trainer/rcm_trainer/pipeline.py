@@ -203,9 +203,10 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
     rcm = rl("rl_rcm", sl_rcm)
     no_intr = rl("rl_no_intrinsic", sl_rcm, intrinsic=False)
     s2s_rcm = rl("rl_seq2seq", sl_s2s_aug)
-    sil_train = sil("sil_train", rcm, "train")
-    sil_val_unseen = sil("sil_unseen_val", rcm, "val_unseen")
-    sil_test = sil("sil_unseen_test", rcm, "test")
+    splits = stage_log.SIL_STAGE_SPLITS
+    sil_train = sil("sil_train", rcm, splits["sil_train"])
+    sil_val_unseen = sil("sil_unseen_val", rcm, splits["sil_unseen_val"])
+    sil_test = sil("sil_unseen_test", rcm, splits["sil_unseen_test"])
 
     models = {"Speaker-Follower": sl_s2s_aug, "seq2seq": sl_s2s, "RCM": rcm, "- intrinsic reward": no_intr,
               "- extrinsic reward (pure SL)": sl_rcm, "- cross-modal reasoning": s2s_rcm,

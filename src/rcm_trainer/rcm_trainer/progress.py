@@ -8,11 +8,12 @@ evaluation improves from here on), and the seconds per iteration over the stage'
 evaluations included and pauses left out. It reads logs and file names only, never a model, so it is
 quick while the run goes on. The caps come from the configuration the run was started with, given the
 same way (`--schedule`, `--set`); SIL (unseen)'s, which `sil.unseen_passes` sizes to its buffer, from
-the record its exploration logs (until then, `sil.iterations`).
+the record its exploration logs, and before it from the size of the split in `common.data`.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -75,6 +76,23 @@ def exploration_caps(path: Path) -> dict[int, int]:
             if isinstance(rec.get("round"), int) and isinstance(rec.get("iterations"), int) and "explored" in rec}
 
 
+def expected_cap(cfg: TrainConfig, stage: str, cap: int) -> int:
+    """Before its exploration has logged it, SIL (unseen)'s fit length from the instruction count of
+    its split in `common.data` (`cap` where the file cannot tell)."""
+    split = stage_log.SIL_STAGE_SPLITS.get(stage, "train")
+    path = Path(cfg.common.data) / f"R2R_{split}.json"
+    if split == "train" or cfg.sil.unseen_passes <= 0 or not path.is_file():
+        return cap
+    try:
+        items = json.loads(path.read_text())
+        explored = sum(len(item["instructions"]) for item in items)
+    except (ValueError, TypeError, KeyError):
+        return cap  # not a split file: the logged cap will tell
+    if cfg.sil.unseen_explore_limit:
+        explored = min(explored, cfg.sil.unseen_explore_limit)
+    return cfg.sil.fit_iterations(True, explored, min(cfg.common.batch_size, explored))
+
+
 def measure(phase: Phase, records: list[dict], eval_every: int, finished: bool) -> Phase:
     """Fill `phase` from its log records; `finished`: the stage's checkpoint exists."""
     if records:
@@ -114,7 +132,7 @@ def seed_progress(cfg: TrainConfig, run: Path) -> dict:
         finished = (run / f"{stage}.pt").exists()
         logged_caps = exploration_caps(run / f"{stage}.log.jsonl") if section == "sil" else {}
         for k, phase in enumerate(stage_phases(cfg, stage, section), start=1):
-            phase.cap = logged_caps.get(k, phase.cap)
+            phase.cap = logged_caps.get(k, expected_cap(cfg, stage, phase.cap))
             phases.append(measure(phase, read_fit_log(run / f"{phase.name}.log.jsonl"), cfg.common.eval_every,
                                   finished))
     # a phase not measured yet takes the mean rate its config section ran at in this seed

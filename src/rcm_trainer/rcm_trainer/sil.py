@@ -33,7 +33,6 @@ from rcm_core.dataset import Episode
 from rcm_core.model import Navigator
 from rcm_core.rollout import NavigatorAgent, Rollout
 
-from .config import SILConfig
 from .context import Context, FitResult, batches, fit
 from .critic_stage import critic_scores
 from .supervised import selection_score
@@ -115,15 +114,6 @@ def merge(buffer: dict[str, BufferEntry], found: dict[str, BufferEntry]) -> dict
     return out
 
 
-def fine_tune_iterations(cfg: SILConfig, unseen: bool, explored: int, batch: int) -> int:
-    """SIL (unseen) imitates its buffer for `unseen_passes` passes, so a larger split gets as many
-    looks at each of its walks; SIL (train) and `unseen_passes` 0 run `iterations` (SIL (train) stops
-    early within them)."""
-    if not unseen or cfg.unseen_passes <= 0 or explored == 0:
-        return cfg.iterations
-    return max(1, round(cfg.unseen_passes * explored / max(batch, 1)))
-
-
 def train_sil(ctx: Context, model: Navigator, critic: MatchingCritic, stage: str, split: str) -> tuple[FitResult, dict]:
     cfg = ctx.cfg.sil
     episodes = ctx.dataset.splits[split]
@@ -144,7 +134,7 @@ def train_sil(ctx: Context, model: Navigator, critic: MatchingCritic, stage: str
         entries = list(buffer.values())
         scores = np.array([b.score for b in entries])
         batch = min(ctx.cfg.common.batch_size, len(entries))
-        iterations = fine_tune_iterations(cfg, unseen, len(entries), batch)
+        iterations = cfg.fit_iterations(unseen, len(entries), batch)
         info = {"explored": len(entries), "mean_best_r_intr": float(scores.mean()) if len(scores) else 0.0,
                 "rounds": cfg.rounds, "round": k + 1, "replaced": replaced, "iterations": iterations}
         ctx.log(stage, {"stage": stage, **info})

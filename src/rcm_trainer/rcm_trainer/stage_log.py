@@ -19,6 +19,8 @@ from pathlib import Path
 PIPELINE_STAGES = (("critic", "critic"), ("sl_rcm", "supervised"), ("sl_seq2seq_aug", "supervised"),
                    ("sl_seq2seq", "supervised"), ("rl_rcm", "rl"), ("rl_no_intrinsic", "rl"), ("rl_seq2seq", "rl"),
                    ("sil_train", "sil"), ("sil_unseen_val", "sil"), ("sil_unseen_test", "sil"))
+# the split each SIL stage of the pipeline explores
+SIL_STAGE_SPLITS = {"sil_train": "train", "sil_unseen_val": "val_unseen", "sil_unseen_test": "test"}
 RECORD_START = '{"time": '  # how every record `append` writes begins
 
 
