@@ -1436,16 +1436,16 @@ def test_sil_unseen_explores_its_whole_split_and_imitates_it_for_a_number_of_pas
         tiny_world: Path, tiny_models: dict, tmp_path: Path) -> None:
     from rcm_trainer.context import Context
     from rcm_trainer.progress import seed_progress
-    from rcm_trainer.sil import fine_tune_iterations, train_sil
+    from rcm_trainer.sil import train_sil
 
     from rcm_trainer.config import SILConfig, load_config
 
     default = SILConfig()
     # world v5's val_unseen (2376 instructions) and world v4's (324), batches of 64
-    assert fine_tune_iterations(default, True, 2376, 64) == 446
-    assert fine_tune_iterations(default, True, 324, 64) == 61
-    assert fine_tune_iterations(default, False, 2376, 64) == default.iterations  # SIL (train): its cap
-    assert fine_tune_iterations(SILConfig(unseen_passes=0.0), True, 2376, 64) == default.iterations
+    assert default.fit_iterations(True, 2376, 64) == 446
+    assert default.fit_iterations(True, 324, 64) == 61
+    assert default.fit_iterations(False, 2376, 64) == default.iterations  # SIL (train): its cap
+    assert SILConfig(unseen_passes=0.0).fit_iterations(True, 2376, 64) == default.iterations
 
     def run(split: str, out: Path, *sets: str):
         cfg = small_config(tiny_world, out, "sil.iterations=3", "sil.samples=2", "sil.explore_limit=5", *sets)
