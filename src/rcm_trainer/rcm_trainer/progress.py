@@ -132,7 +132,8 @@ def seed_progress(cfg: TrainConfig, run: Path) -> dict:
         finished = (run / f"{stage}.pt").exists()
         logged_caps = exploration_caps(run / f"{stage}.log.jsonl") if section == "sil" else {}
         for k, phase in enumerate(stage_phases(cfg, stage, section), start=1):
-            phase.cap = logged_caps.get(k, expected_cap(cfg, stage, phase.cap))
+            # the split file is read only while the exploration has not logged the round's length
+            phase.cap = logged_caps[k] if k in logged_caps else expected_cap(cfg, stage, phase.cap)
             phases.append(measure(phase, read_fit_log(run / f"{phase.name}.log.jsonl"), cfg.common.eval_every,
                                   finished))
     # a phase not measured yet takes the mean rate its config section ran at in this seed
