@@ -1446,6 +1446,11 @@ def test_sil_unseen_explores_its_whole_split_and_imitates_it_for_a_number_of_pas
     assert default.fit_iterations(True, 324, 64) == 61
     assert default.fit_iterations(False, 2376, 64) == default.iterations  # SIL (train): its cap
     assert SILConfig(unseen_passes=0.0).fit_iterations(True, 2376, 64) == default.iterations
+    assert default.fit_iterations(True, 20, 64) == 12  # a buffer smaller than a batch: one batch a pass
+    # how many instructions each SIL explores: SIL (unseen) all of its split, SIL (train) its limit
+    assert default.explored(True, 2376) == 2376 and default.explored(False, 2376) == default.explore_limit
+    assert default.explored(False, 100) == 100
+    assert SILConfig(unseen_explore_limit=96).explored(True, 2376) == 96
 
     def run(split: str, out: Path, *sets: str):
         cfg = small_config(tiny_world, out, "sil.iterations=3", "sil.samples=2", "sil.explore_limit=5", *sets)

@@ -190,13 +190,18 @@ class SILConfig:
     patience: int = 4
     weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
 
-    def fit_iterations(self, unseen: bool, explored: int, batch: int) -> int:
-        """SIL (unseen) imitates its buffer for `unseen_passes` passes, so a larger split gets as many
-        looks at each of its walks; SIL (train) and `unseen_passes` 0 run `iterations` (SIL (train)
-        stops early within them)."""
+    def explored(self, unseen: bool, available: int) -> int:
+        """How many of a split's `available` instructions SIL explores (its limit; 0 = all)."""
+        limit = self.unseen_explore_limit if unseen else self.explore_limit
+        return min(available, limit) if limit else available
+
+    def fit_iterations(self, unseen: bool, explored: int, batch_size: int) -> int:
+        """SIL (unseen) imitates its buffer of `explored` walks for `unseen_passes` passes in batches of
+        min(`batch_size`, `explored`), so a larger split gets as many looks at each of its walks;
+        SIL (train) and `unseen_passes` 0 run `iterations` (SIL (train) stops early within them)."""
         if not unseen or self.unseen_passes <= 0 or explored <= 0:
             return self.iterations
-        return max(1, round(self.unseen_passes * explored / max(batch, 1)))
+        return max(1, round(self.unseen_passes * explored / min(batch_size, explored)))
 
 
 @dataclass

@@ -85,12 +85,10 @@ def expected_cap(cfg: TrainConfig, stage: str, cap: int) -> int:
         return cap
     try:
         items = json.loads(path.read_text())
-        explored = sum(len(item["instructions"]) for item in items)
+        available = sum(len(item["instructions"]) for item in items)
     except (ValueError, TypeError, KeyError):
         return cap  # not a split file: the logged cap will tell
-    if cfg.sil.unseen_explore_limit:
-        explored = min(explored, cfg.sil.unseen_explore_limit)
-    return cfg.sil.fit_iterations(True, explored, min(cfg.common.batch_size, explored))
+    return cfg.sil.fit_iterations(True, cfg.sil.explored(True, available), cfg.common.batch_size)
 
 
 def measure(phase: Phase, records: list[dict], eval_every: int, finished: bool) -> Phase:

@@ -118,9 +118,9 @@ def train_sil(ctx: Context, model: Navigator, critic: MatchingCritic, stage: str
     cfg = ctx.cfg.sil
     episodes = ctx.dataset.splits[split]
     unseen = split != "train"
-    limit = cfg.unseen_explore_limit if unseen else cfg.explore_limit
-    if limit and len(episodes) > limit:
-        pick = ctx.rng(stage).choice(len(episodes), limit, replace=False)
+    n = cfg.explored(unseen, len(episodes))
+    if n < len(episodes):
+        pick = ctx.rng(stage).choice(len(episodes), n, replace=False)
         episodes = [episodes[int(i)] for i in sorted(pick)]
     buffer: dict[str, BufferEntry] = {}
     results: list[FitResult] = []
@@ -134,7 +134,7 @@ def train_sil(ctx: Context, model: Navigator, critic: MatchingCritic, stage: str
         entries = list(buffer.values())
         scores = np.array([b.score for b in entries])
         batch = min(ctx.cfg.common.batch_size, len(entries))
-        iterations = cfg.fit_iterations(unseen, len(entries), batch)
+        iterations = cfg.fit_iterations(unseen, len(entries), ctx.cfg.common.batch_size)
         info = {"explored": len(entries), "mean_best_r_intr": float(scores.mean()) if len(scores) else 0.0,
                 "rounds": cfg.rounds, "round": k + 1, "replaced": replaced, "iterations": iterations}
         ctx.log(stage, {"stage": stage, **info})
