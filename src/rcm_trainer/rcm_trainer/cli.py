@@ -305,11 +305,12 @@ def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") 
 
     t0 = time.perf_counter()
     base = Path(cfg.common.out)
-    config, done = trained_config(cfg, world_fingerprint(Path(cfg.common.data))), []
+    world = world_fingerprint(Path(cfg.common.data))
+    config, done = trained_config(cfg, world), []
     for seed in seeds:
         run, kept = base / f"seed{seed}", results_dir / f"seed{seed}"
         _take_kept_seed(run, kept, config)
-        summary = run_seed(cfg, seed, base)
+        summary = run_seed(cfg, seed, base, world=world)
         # the early-stopping choices come from the stage logs; a seed taken from its kept summary has
         # no logs here, so it keeps the choices recorded with it
         summary["selected"] = selected_iterations(run) or summary.get("selected", {})

@@ -105,7 +105,9 @@ def read_summary(path: Path) -> dict:
     return out
 
 
-def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=print) -> dict:
+def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=print, world: str | None = None) -> dict:
+    """Train and evaluate one seed (or take it from its summary.json); `world`: common.data's
+    fingerprint when the caller has computed it (recorded in the summary; computed here otherwise)."""
     if cfg.critic.blind:
         raise ValueError("critic.blind=true trains the instruction prior (rcm_train critic); the pipeline's "
                          "stages need a matching critic that reads the path")
@@ -116,6 +118,7 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
     cfg = copy.deepcopy(cfg)
     cfg.common.seed = seed
     cfg.common.out = str(base_out / f"seed{seed}")
+    config = trained_config(cfg, world or world_fingerprint(Path(cfg.common.data)))  # the world it starts on
     ctx = Context.create(cfg, dataset)
     timings: dict[str, float] = {}
     rows: dict[str, dict] = {}
@@ -231,7 +234,7 @@ def run_seed(cfg: TrainConfig, seed: int, base_out: Path, dataset=None, log=prin
     rows["+ beam search"] = {"test": evaluate(parse_results(None, beam_results), ctx.dataset, "test")[0]}
     (ctx.out / "beam_test_results.json").write_text(json.dumps(beam_results))
     out = {"seed": seed, "rows": rows, "language": language, "timings": timings, "stages": _jsonable(info),
-           "config": trained_config(cfg, world_fingerprint(Path(cfg.common.data)))}
+           "config": config}
     (ctx.out / "summary.json").write_text(json.dumps(out, indent=1))
     return out
 
