@@ -201,7 +201,7 @@ class SILConfig:
         SIL (train) and `unseen_passes` 0 run `iterations` (SIL (train) stops early within them)."""
         if not unseen or self.unseen_passes <= 0 or explored <= 0:
             return self.iterations
-        return max(1, round(self.unseen_passes * explored / min(batch_size, explored)))
+        return max(1, round(self.unseen_passes * explored / max(1, min(batch_size, explored))))
 
 
 @dataclass
