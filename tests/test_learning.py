@@ -158,6 +158,14 @@ def test_rl_samples_each_instruction_group_size_times(tiny_world: Path, tiny_mod
         small_config(tiny_world, tmp_path, "rl.group_size=0")
 
 
+@pytest.mark.parametrize("item, message", [("common.batch_size=0", "common.batch_size must be in 1..4096, got 0"),
+                                           ("common.batch_size=5000", "common.batch_size must be in 1..4096"),
+                                           ("common.max_steps=0", "common.max_steps must be in 1..1000, got 0")])
+def test_sizes_out_of_range_are_refused_when_the_config_loads(item: str, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        load_config(sets=[item])
+
+
 def test_reinforce_loss_is_minus_advantage_times_log_prob() -> None:
     ro = _rollout([[1, 1]], [1, 1], [[True, True]])
     lp = torch.tensor([-0.5, -2.0], requires_grad=True)

@@ -260,6 +260,9 @@ def apply_overrides(cfg: TrainConfig, data: dict | None = None, sets: list[str] 
     return cfg
 
 
+# bounds of the sizes a config sets: a batch is held in memory whole, and an episode's tensors grow with its steps
+BATCH_SIZE_BOUND = 4096
+MAX_STEPS_BOUND = 1000
 CRITIC_SELECT = ("perplexity", "near_miss_win")  # critic.select: what the critic stage's early stopping keeps
 
 
@@ -331,6 +334,10 @@ def check_ranges(cfg: TrainConfig) -> TrainConfig:
         raise ValueError(f"sil.rounds must be in 1..100, got {cfg.sil.rounds}")
     if not 0.0 <= cfg.sil.speaker_weight <= 1.0:
         raise ValueError(f"sil.speaker_weight must be in [0, 1], got {cfg.sil.speaker_weight}")
+    if not 1 <= cfg.common.batch_size <= BATCH_SIZE_BOUND:
+        raise ValueError(f"common.batch_size must be in 1..{BATCH_SIZE_BOUND}, got {cfg.common.batch_size}")
+    if not 1 <= cfg.common.max_steps <= MAX_STEPS_BOUND:
+        raise ValueError(f"common.max_steps must be in 1..{MAX_STEPS_BOUND}, got {cfg.common.max_steps}")
     if cfg.rl.group_size < 1 or cfg.common.batch_size % cfg.rl.group_size:
         raise ValueError(f"rl.group_size={cfg.rl.group_size} must be >= 1 and divide common.batch_size="
                          f"{cfg.common.batch_size}")
