@@ -160,7 +160,8 @@ def test_rl_samples_each_instruction_group_size_times(tiny_world: Path, tiny_mod
 
 @pytest.mark.parametrize("item, message", [("common.batch_size=0", "common.batch_size must be in 1..4096, got 0"),
                                            ("common.batch_size=5000", "common.batch_size must be in 1..4096"),
-                                           ("common.max_steps=0", "common.max_steps must be in 1..1000, got 0")])
+                                           ("common.max_steps=0", "common.max_steps must be in 1..1000, got 0"),
+                                           ("common.lanes=0", "common.lanes must be in 1..16, got 0")])
 def test_sizes_out_of_range_are_refused_when_the_config_loads(item: str, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         load_config(sets=[item])

@@ -5,6 +5,7 @@ common:
   seed: 0
   device: auto
   threads: 2
+  lanes: 1
   precision: auto
   batch_size: 64
   max_steps: 10

@@ -148,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         if (dist := _process_group()) is not None:
             dist.barrier()  # no rank tears gloo down while another still finishes its last exchange
         return rc
-    except (ValueError, DataError, OSError) as e:  # a CheckpointError is a ValueError
+    # a CheckpointError is a ValueError; a pipeline stage that failed in its lane a RuntimeError
+    except (ValueError, DataError, OSError, RuntimeError) as e:
         print(f"rcm_train: {e}", file=sys.stderr)
         return 1
     finally:

@@ -28,6 +28,10 @@ class CommonConfig:
     seed: int = 0
     device: str = "auto"  # auto: CUDA when present, else CPU
     threads: int = 2
+    # > 1: the pipeline trains that many of a seed's stages at once, each in a process of its own at
+    # threads // lanes threads (rcm_trainer.lanes): two cores do more work as two one-thread processes
+    # than as one two-thread one (bench/bench_lanes.py)
+    lanes: int = 1
     # matmul precision of the forward passes: auto = bf16 where the hardware has native bf16 matmuls
     # (AMX / AVX512-BF16 CPUs, CUDA), else fp32 (measured: bench/bench_train.py; tests/test_fast_path.py)
     precision: str = "auto"
@@ -263,6 +267,7 @@ def apply_overrides(cfg: TrainConfig, data: dict | None = None, sets: list[str] 
 # bounds of the sizes a config sets: a batch is held in memory whole, and an episode's tensors grow with its steps
 BATCH_SIZE_BOUND = 4096
 MAX_STEPS_BOUND = 1000
+LANES_BOUND = 16  # common.lanes: each lane is a process holding the world's features
 CRITIC_SELECT = ("perplexity", "near_miss_win")  # critic.select: what the critic stage's early stopping keeps
 
 
@@ -305,6 +310,8 @@ def load_config(path: Path | None = None, sets: list[str] | None = None, schedul
 
 def check_ranges(cfg: TrainConfig) -> TrainConfig:
     """Values that would fail only deep inside a stage fail here, naming the key."""
+    if not 1 <= cfg.common.lanes <= LANES_BOUND:
+        raise ValueError(f"common.lanes must be in 1..{LANES_BOUND}, got {cfg.common.lanes}")
     if not cfg.sil.temperature > 0:
         raise ValueError(f"sil.temperature must be > 0, got {cfg.sil.temperature}")
     if not 0.0 <= cfg.supervised.turn_dropout <= 1.0:
