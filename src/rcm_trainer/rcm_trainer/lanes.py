@@ -1,10 +1,12 @@
-"""Training a seed's stages side by side: `common.lanes` processes at once, each training one stage at
-`common.threads // common.lanes` threads, started as soon as the stages it starts from have written
-their checkpoints (`pipeline.STAGE_INPUTS`).
+"""Training and evaluating a seed's stages side by side: `common.lanes` processes at once, each running
+one job (a training stage or an evaluation, `seed_stages.JOB_INPUTS`) at `common.threads //
+common.lanes` threads, started as soon as the stages it reads have written their checkpoints. Ready
+jobs start in `LANE_ORDER`: the chain every other stage waits on first, then the longer stages, then
+the evaluations, which fill the lanes while others train.
 
 Why: on 2 cores, two one-thread processes do 1.2-1.4x the work of one two-thread process on the
 trainer's steps (`bench/bench_lanes.py`): much of a step is Python and small kernels that one thread
-runs as fast as two. Each stage seeds the global RNG with `pipeline.stage_seed` and every lane
+runs as fast as two. Each stage seeds the global RNG with `seed_stages.stage_seed` and every lane
 starts with the same threads, so a stage trains the same models whichever lane, and whatever order,
 runs it: a seed in lanes equals the same seed run in one process at those threads
 (tests/test_lanes.py). A stage's checkpoint is written whole or not at all, so an interrupted run
@@ -21,12 +23,19 @@ from pathlib import Path
 from .config import TrainConfig
 
 POLL_SECONDS = 0.5
+# the order ready jobs start in: the longest chain (critic -> speech -> RCM warm start -> RCM -> SIL
+# (unseen) on val_unseen) first, the other stages by their length (pipeline v13 seed 1's seconds),
+# then the evaluations; a job not named here (none now) would start last
+LANE_ORDER = ("critic", "augment", "sl_rcm", "rl_rcm", "sil_unseen_val", "sl_seq2seq_aug", "sl_seq2seq",
+              "rl_seq2seq", "rl_no_intrinsic", "sil_train", "sil_unseen_test", "critic check",
+              "eval sil_unseen_val", "eval rl_rcm", "eval sl_rcm", "eval sl_seq2seq_aug", "eval sl_seq2seq",
+              "eval rl_no_intrinsic", "eval rl_seq2seq", "eval sil_train", "eval sil_unseen_test", "beam search")
 
 
-def _train_stage(cfg: TrainConfig, seed: int, base_out: Path, stage: str) -> None:
-    """A lane's process: train `stage` of the seed from its inputs' checkpoints, and save it."""
-    from .pipeline import SeedStages, seed_context
-    SeedStages(seed_context(cfg, seed, base_out)).get(stage)
+def _run_job(cfg: TrainConfig, seed: int, base_out: Path, job: str) -> None:
+    """A lane's process: run `job` of the seed from its inputs' checkpoints, and save what it makes."""
+    from .seed_stages import SeedStages, run_job, seed_context
+    run_job(SeedStages(seed_context(cfg, seed, base_out)), job)
 
 
 def lane_config(cfg: TrainConfig) -> TrainConfig:
@@ -40,39 +49,42 @@ def lane_config(cfg: TrainConfig) -> TrainConfig:
 
 
 def train_in_lanes(cfg: TrainConfig, seed: int, base_out: Path, log=print) -> None:
-    """Train every stage of the seed whose checkpoint is missing, up to `common.lanes` at a time. A
-    stage whose process fails stops the others; RuntimeError names it and its log."""
-    from .pipeline import STAGE_INPUTS, stage_output
+    """Run every job of the seed that has not finished, up to `common.lanes` at a time. A job whose
+    process fails stops the others; RuntimeError names it and its log."""
+    from .seed_stages import JOB_INPUTS, job_finished
 
     out = base_out / f"seed{seed}"
     lane = lane_config(cfg)
 
-    def finished(stage: str) -> bool:
-        return (stage == "augment" and not cfg.augment.enabled) or stage_output(out, stage).exists()
+    def finished(job: str) -> bool:
+        return job_finished(cfg, out, job)
 
-    pending = [s for s in STAGE_INPUTS if not finished(s)]
+    rank = {job: i for i, job in enumerate(LANE_ORDER)}
+    pending = sorted((j for j in JOB_INPUTS if not finished(j)), key=lambda j: rank.get(j, len(rank)))
     running: dict[str, mp.process.BaseProcess] = {}
     spawn = mp.get_context("spawn")  # a fresh interpreter: no torch thread pool or RNG inherited
     try:
         while pending or running:
-            for stage, proc in list(running.items()):
+            for job, proc in list(running.items()):
                 if proc.is_alive():
                     continue
                 proc.join()
-                del running[stage]
-                if proc.exitcode != 0 or not finished(stage):
-                    raise RuntimeError(f"seed {seed}, stage {stage}: its lane process exited with {proc.exitcode} "
-                                       f"(its log: {out / (stage + '.log.jsonl')}; run the pipeline again to resume)")
-            ready = [s for s in pending if all(finished(i) for i in STAGE_INPUTS[s])]
-            for stage in ready[:cfg.common.lanes - len(running)]:
-                pending.remove(stage)
-                proc = spawn.Process(target=_train_stage, args=(lane, seed, base_out, stage), name=f"lane {stage}")
+                del running[job]
+                if proc.exitcode != 0 or not finished(job):
+                    log_file = out / f"{job}.log.jsonl"
+                    where = f"its log: {log_file}; " if log_file.exists() else ""
+                    raise RuntimeError(f"seed {seed}, {job}: its lane process exited with {proc.exitcode} "
+                                       f"({where}its traceback above; run the pipeline again to resume)")
+            ready = [j for j in pending if all(finished(i) for i in JOB_INPUTS[j])]
+            for job in ready[:cfg.common.lanes - len(running)]:
+                pending.remove(job)
+                proc = spawn.Process(target=_run_job, args=(lane, seed, base_out, job), name=f"lane {job}")
                 proc.start()
-                running[stage] = proc
-                log(f"[seed {seed}] {stage}: started in a lane ({lane.common.threads} thread"
+                running[job] = proc
+                log(f"[seed {seed}] {job}: started in a lane ({lane.common.threads} thread"
                     f"{'s' if lane.common.threads > 1 else ''}; {len(running)} running)")
             if pending and not running:
-                raise RuntimeError(f"seed {seed}: stages {', '.join(pending)} wait for inputs no stage makes")
+                raise RuntimeError(f"seed {seed}: {', '.join(pending)} wait for inputs no job makes")
             time.sleep(POLL_SECONDS)
     finally:
         for proc in running.values():  # interrupted or failed: stop the other lanes (their state files stay)
