@@ -69,10 +69,10 @@ bench: world
 	$(BIN)/python bench/bench_startup.py --data $(DATA)/default --out bench/out/startup.json
 	$(BIN)/python bench/bench_dropout.py --data $(DATA)/default --out bench/out/dropout.json
 
-# The paper's tables on the default world (3 seeds; about an hour each on 2 cores): pipeline v13, the
-# v7 schedule on world v5; resumes per seed and stage, and takes a seed kept in results/v13/seedN/
+# The paper's tables on the default world (3 seeds; under an hour each on 2 cores, in two lanes):
+# pipeline v15 on world v5; resumes per seed and stage, and takes a seed kept in results/v15/seedN/
 results: world
-	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/v13 --seeds 0 1 2 --results results/v13 --set rl.iterations=600 --set rl.patience=100
+	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/v15 --seeds 0 1 2 --results results/v15 --set rl.iterations=600 --set rl.patience=100
 
 # pipeline v12's schedule on its world, v4 (140-160 min a seed on 2 cores with AMX bf16); resumes per
 # seed and stage, and takes a seed kept in results/v12/seedN/ without training it again

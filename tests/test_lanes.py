@@ -76,3 +76,22 @@ def test_the_pipeline_command_names_a_failed_lane_in_one_line(tiny_world: Path, 
     assert main(argv) == 1
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert last.startswith("rcm_train: seed 0, augment: its lane process exited with 1"), last
+
+
+def test_a_kept_evaluation_is_read_only_while_its_checkpoints_are_unchanged(tmp_path: Path) -> None:
+    import os
+
+    from rcm_trainer.seed_stages import _input_stats, read_evaluation
+    checkpoint = tmp_path / "sl_seq2seq.pt"
+    checkpoint.write_bytes(b"weights")
+    job = "eval sl_seq2seq"
+    kept = {"result": {"rows": {"val_seen": {"success": 0.5}}}, "timings": {"eval seq2seq val_seen": 1.5}}
+    evaluation_file(tmp_path, job).write_text(json.dumps({"inputs": _input_stats(tmp_path, job), **kept}))
+    assert read_evaluation(tmp_path, job) == kept
+    st = checkpoint.stat()
+    os.utime(checkpoint, ns=(st.st_atime_ns, st.st_mtime_ns + 1))  # the stage was trained again
+    assert read_evaluation(tmp_path, job) is None
+    evaluation_file(tmp_path, job).write_text('{"inputs": ')  # cut short
+    assert read_evaluation(tmp_path, job) is None
+    checkpoint.unlink()
+    assert read_evaluation(tmp_path, job) is None  # its stage's checkpoint is gone

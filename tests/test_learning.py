@@ -740,9 +740,11 @@ def test_data_parallel_two_cpu_processes_train_and_agree(tiny_world: Path, tmp_p
 
 def test_small_config_helper_keeps_paper_defaults_elsewhere() -> None:
     cfg = load_config()
-    assert (cfg.model.hidden, cfg.model.embedding_dim, cfg.critic.dropout) == (512, 300, 0.5)
+    assert (cfg.model.hidden, cfg.model.embedding_dim) == (512, 300)
     assert cfg.model.dropout == 0.2  # the navigator's: a measured deviation (README, pipeline v7)
-    assert (cfg.rl.gamma, cfg.rl.delta, cfg.sil.samples, cfg.critic.weight_decay) == (0.95, 2.0, 10, 5e-4)
+    # the speaker's: measured deviations too (docs/experiments.md, v33 and pipeline v15)
+    assert (cfg.critic.dropout, cfg.critic.weight_decay, cfg.critic.iterations) == (0.2, 0.0, 1000)
+    assert (cfg.rl.gamma, cfg.rl.delta, cfg.sil.samples, cfg.supervised.weight_decay) == (0.95, 2.0, 10, 5e-4)
     assert replace(cfg.rl, lr=1e-5).lr == 1e-5
 
 
@@ -774,7 +776,7 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     from rcm_trainer.cli import main
     from rcm_trainer.pipeline import ABLATION_ROWS, COMPARISON_ROWS
 
-    sets = [f"--set={s}" for s in (*SMALL_MODEL, "common.batch_size=16", "common.progress=false",
+    sets = [f"--set={s}" for s in (*SMALL_MODEL, "common.batch_size=16", "common.progress=false", "common.lanes=1",
                                    "common.eval_every=2", "critic.iterations=2", "supervised.iterations=2",
                                    "rl.iterations=2", "sil.iterations=2", "sil.explore_limit=8",
                                    "sil.unseen_passes=0", "augment.paths_per_house=2")]

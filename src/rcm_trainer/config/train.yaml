@@ -5,7 +5,7 @@ common:
   seed: 0
   device: auto
   threads: 2
-  lanes: 1
+  lanes: 2
   precision: auto
   batch_size: 64
   max_steps: 10
@@ -31,16 +31,16 @@ model:
   candidate_words: false
   landmark_gate: false
 critic:
-  iterations: 2000
+  iterations: 1000
   lr: 0.0005
   patience: 4
   contrast_weight: 0.0
   negatives: 1
   select: perplexity  # or near_miss_win (contrast fine-tuning)
   select_split: val_seen
-  weight_decay: 0.0005
+  weight_decay: 0.0
   view_context: true
-  dropout: 0.5
+  dropout: 0.2
   env_dropout: 0.0
   blind: false
 augment:

@@ -31,7 +31,7 @@ class CommonConfig:
     # > 1: the pipeline trains that many of a seed's stages at once, each in a process of its own at
     # threads // lanes threads (rcm_trainer.lanes): two cores do more work as two one-thread processes
     # than as one two-thread one (bench/bench_lanes.py)
-    lanes: int = 1
+    lanes: int = 2
     # matmul precision of the forward passes: auto = bf16 where the hardware has native bf16 matmuls
     # (AMX / AVX512-BF16 CPUs, CUDA), else fp32 (measured: bench/bench_train.py; tests/test_fast_path.py)
     precision: str = "auto"
@@ -76,8 +76,10 @@ class ModelConfig:
 @dataclass
 class CriticStageConfig:
     # world v4: lr 1e-4 (the paper's) reached val_seen perplexity 5.35 at 2000 iterations, still
-    # falling; lr 5e-4 with view_context 4.51 at 1000 and 4.32 at 2000, flat (docs/experiments.md, pipeline v5)
-    iterations: int = 2000
+    # falling; lr 5e-4 with view_context 4.51 at 1000 and 4.32 at 2000, flat (docs/experiments.md, pipeline v5).
+    # 1000 since pipeline v15: at weight decay 0 and dropout 0.2 it reaches 3.90 on world v5, below the
+    # earlier defaults' 4.25 at 2000, in half the time (docs/experiments.md, "Pipeline v15")
+    iterations: int = 1000
     lr: float = 5e-4
     patience: int = 4  # evaluations without a better validation perplexity before stopping
     # > 0: also train the reference path to out-score near-miss paths (critic_stage; a deviation)
@@ -90,9 +92,11 @@ class CriticStageConfig:
     # the split whose reference paths and instructions that score is measured on (val_unseen: the split
     # that selects the navigators, for a speaker meant to score walks in unseen houses)
     select_split: str = "val_seen"
-    weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
+    # Adam's L2 term: 0, not the paper's 5e-4, and dropout 0.2, not 0.5 (the navigator's since v7): the
+    # speaker then fits better at equal iterations (v33: val_seen perplexity 3.67 against 4.25 at 2000)
+    weight_decay: float = 0.0
     view_context: bool = True  # the speaker's decoder also attends over every view (a deviation)
-    dropout: float = K.DROPOUT  # the speaker's own (model.dropout is the navigator's)
+    dropout: float = 0.2  # the speaker's own (model.dropout is the navigator's; the paper's is K.DROPOUT)
     # > 0: also drop the same image channels along each whole training path (env_dropout; a deviation)
     env_dropout: float = 0.0
     # true: train the instruction prior p(X) instead, a speaker that never reads the path
@@ -121,7 +125,9 @@ class SupervisedConfig:
     # Speaker-Follower / R2R-EnvDrop); mixed: both on each batch, L_teacher + student_weight * L_sample
     feedback: str = "teacher"
     student_weight: float = 0.5  # the student-forcing term's weight under feedback = mixed
-    weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
+    # Adam's L2 term: 0, not the paper's 5e-4, and dropout 0.2, not 0.5 (the navigator's since v7): the
+    # speaker then fits better at equal iterations (v33: val_seen perplexity 3.67 against 4.25 at 2000)
+    weight_decay: float = 0.0
     # anneal: when the stage ends (cap or early stopping), go on from its best checkpoint at
     # lr * anneal_factor for up to anneal_iterations more (same evaluation and patience); 0 = off
     anneal_iterations: int = 0
@@ -169,7 +175,9 @@ class RLConfig:
     sl_weight: float = 0.0  # mix in the supervised loss (0 = pure REINFORCE as published)
     entropy_weight: float = 0.0
     patience: int = 4
-    weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
+    # Adam's L2 term: 0, not the paper's 5e-4, and dropout 0.2, not 0.5 (the navigator's since v7): the
+    # speaker then fits better at equal iterations (v33: val_seen perplexity 3.67 against 4.25 at 2000)
+    weight_decay: float = 0.0
 
 
 @dataclass
@@ -192,7 +200,9 @@ class SILConfig:
     # 1 = one exploration (the paper as the pipeline ran it); more, a deviation (sil.py)
     rounds: int = 1
     patience: int = 4
-    weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
+    # Adam's L2 term: 0, not the paper's 5e-4, and dropout 0.2, not 0.5 (the navigator's since v7): the
+    # speaker then fits better at equal iterations (v33: val_seen perplexity 3.67 against 4.25 at 2000)
+    weight_decay: float = 0.0
 
     def explored(self, unseen: bool, available: int) -> int:
         """How many of a split's `available` instructions SIL explores (its limit; 0 = all)."""

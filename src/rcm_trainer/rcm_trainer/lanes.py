@@ -51,8 +51,13 @@ def lane_config(cfg: TrainConfig) -> TrainConfig:
 def train_in_lanes(cfg: TrainConfig, seed: int, base_out: Path, log=print) -> None:
     """Run every job of the seed that has not finished, up to `common.lanes` at a time. A job whose
     process fails stops the others; RuntimeError names it and its log."""
+    import torch.distributed as dist
+
     from .seed_stages import JOB_INPUTS, job_finished
 
+    if dist.is_available() and dist.is_initialized():
+        raise ValueError(f"common.lanes={cfg.common.lanes} starts processes of its own, which torchrun's ranks "
+                         f"would each start again; under torchrun set common.lanes=1")
     out = base_out / f"seed{seed}"
     lane = lane_config(cfg)
 
