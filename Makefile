@@ -68,6 +68,7 @@ bench: world
 	$(BIN)/python bench/bench_stack.py --data $(DATA)/default --out bench/out/stack.json
 	$(BIN)/python bench/bench_startup.py --data $(DATA)/default --out bench/out/startup.json
 	$(BIN)/python bench/bench_dropout.py --data $(DATA)/default --out bench/out/dropout.json
+	$(BIN)/python bench/bench_lanes.py --data $(DATA)/default --out bench/out/lanes.json
 
 # The paper's tables on the default world (3 seeds; under an hour each on 2 cores, in two lanes):
 # pipeline v15 on world v5; resumes per seed and stage, and takes a seed kept in results/v15/seedN/

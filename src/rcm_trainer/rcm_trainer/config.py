@@ -28,9 +28,9 @@ class CommonConfig:
     seed: int = 0
     device: str = "auto"  # auto: CUDA when present, else CPU
     threads: int = 2
-    # > 1: the pipeline trains that many of a seed's stages at once, each in a process of its own at
-    # threads // lanes threads (rcm_trainer.lanes): two cores do more work as two one-thread processes
-    # than as one two-thread one (bench/bench_lanes.py)
+    # > 1: the pipeline runs that many of a seed's jobs (stages, evaluations) at once, each in a process
+    # of its own at threads // lanes threads (rcm_trainer.lanes): two cores do 1.1-1.4x more work as two
+    # one-thread processes than as one two-thread one (bench/bench_lanes.py); 1 = all in this process
     lanes: int = 2
     # matmul precision of the forward passes: auto = bf16 where the hardware has native bf16 matmuls
     # (AMX / AVX512-BF16 CPUs, CUDA), else fp32 (measured: bench/bench_train.py; tests/test_fast_path.py)

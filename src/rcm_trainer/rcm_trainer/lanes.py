@@ -4,13 +4,14 @@ common.lanes` threads, started as soon as the stages it reads have written their
 jobs start in `LANE_ORDER`: the chain every other stage waits on first, then the longer stages, then
 the evaluations, which fill the lanes while others train.
 
-Why: on 2 cores, two one-thread processes do 1.2-1.4x the work of one two-thread process on the
-trainer's steps (`bench/bench_lanes.py`): much of a step is Python and small kernels that one thread
-runs as fast as two. Each stage seeds the global RNG with `seed_stages.stage_seed` and every lane
-starts with the same threads, so a stage trains the same models whichever lane, and whatever order,
-runs it: a seed in lanes equals the same seed run in one process at those threads
-(tests/test_lanes.py). A stage's checkpoint is written whole or not at all, so an interrupted run
-resumes, in lanes or not, from the stages that finished (and a stage from its state file).
+Why: on 2 cores, two one-thread processes do 1.1-1.4x the work of one two-thread process on the
+trainer's steps (`bench/bench_lanes.py`, README "Benchmarks"): much of a step is Python and small
+kernels that a second thread barely speeds up. Each stage seeds the global RNG with
+`seed_stages.stage_seed` and every lane starts with the same threads, so a stage trains the same
+models whichever lane, and whatever order, runs it: a seed in lanes equals the same seed run in one
+process at those threads (tests/test_lanes.py). A stage's checkpoint is written whole or not at
+all, so an interrupted run resumes, in lanes or not, from the stages that finished (and a stage
+from its state file).
 """
 
 from __future__ import annotations
