@@ -125,9 +125,7 @@ class SupervisedConfig:
     # Speaker-Follower / R2R-EnvDrop); mixed: both on each batch, L_teacher + student_weight * L_sample
     feedback: str = "teacher"
     student_weight: float = 0.5  # the student-forcing term's weight under feedback = mixed
-    # Adam's L2 term: 0, not the paper's 5e-4, and dropout 0.2, not 0.5 (the navigator's since v7): the
-    # speaker then fits better at equal iterations (v33: val_seen perplexity 3.67 against 4.25 at 2000)
-    weight_decay: float = 0.0
+    weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
     # anneal: when the stage ends (cap or early stopping), go on from its best checkpoint at
     # lr * anneal_factor for up to anneal_iterations more (same evaluation and patience); 0 = off
     anneal_iterations: int = 0
@@ -175,9 +173,7 @@ class RLConfig:
     sl_weight: float = 0.0  # mix in the supervised loss (0 = pure REINFORCE as published)
     entropy_weight: float = 0.0
     patience: int = 4
-    # Adam's L2 term: 0, not the paper's 5e-4, and dropout 0.2, not 0.5 (the navigator's since v7): the
-    # speaker then fits better at equal iterations (v33: val_seen perplexity 3.67 against 4.25 at 2000)
-    weight_decay: float = 0.0
+    weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
 
 
 @dataclass
@@ -200,9 +196,7 @@ class SILConfig:
     # 1 = one exploration (the paper as the pipeline ran it); more, a deviation (sil.py)
     rounds: int = 1
     patience: int = 4
-    # Adam's L2 term: 0, not the paper's 5e-4, and dropout 0.2, not 0.5 (the navigator's since v7): the
-    # speaker then fits better at equal iterations (v33: val_seen perplexity 3.67 against 4.25 at 2000)
-    weight_decay: float = 0.0
+    weight_decay: float = 5e-4  # Adam's L2 term (the paper's 5e-4)
 
     def explored(self, unseen: bool, available: int) -> int:
         """How many of a split's `available` instructions SIL explores (its limit; 0 = all)."""
