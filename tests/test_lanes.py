@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 from conftest import SMALL_MODEL, small_config
-from rcm_trainer.lanes import LANE_ORDER, lane_config, train_in_lanes
+from rcm_trainer.lanes import LANE_ORDER, LaneError, lane_config, train_in_lanes
 from rcm_trainer.pipeline import run_seed
 from rcm_trainer.seed_stages import EVAL_INPUTS, JOB_INPUTS, STAGE_INPUTS, evaluation_file, stage_output
 
@@ -60,7 +60,7 @@ def test_a_job_failing_in_its_lane_stops_the_run_and_is_named(tiny_world: Path, 
     out = tmp_path / "seed0"
     out.mkdir()
     (out / "critic.pt").write_bytes(b"not a checkpoint")  # the critic 'finished', but cannot be read
-    with pytest.raises(RuntimeError, match="seed 0, augment: its lane process exited with 1"):
+    with pytest.raises(LaneError, match="seed 0, augment: its lane process exited with 1"):
         train_in_lanes(cfg, 0, tmp_path, log=lambda _: None)
     assert not stage_output(out, "augment").exists() and not (out / "sl_rcm.pt").exists()
 

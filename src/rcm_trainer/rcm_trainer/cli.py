@@ -32,6 +32,7 @@ from rcm_core.errors import DataError
 from rcm_core.metrics import evaluate, format_table, parse_results
 
 from .config import load_config
+from .lanes import LaneError
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -148,8 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         if (dist := _process_group()) is not None:
             dist.barrier()  # no rank tears gloo down while another still finishes its last exchange
         return rc
-    # a CheckpointError is a ValueError; a pipeline stage that failed in its lane a RuntimeError
-    except (ValueError, DataError, OSError, RuntimeError) as e:
+    except (ValueError, DataError, OSError, LaneError) as e:  # a CheckpointError is a ValueError
         print(f"rcm_train: {e}", file=sys.stderr)
         return 1
     finally:

@@ -24,6 +24,11 @@ from pathlib import Path
 from .config import TrainConfig
 
 POLL_SECONDS = 0.5
+
+
+class LaneError(RuntimeError):
+    """A job failed in its lane (or the jobs cannot all start): named, for `rcm_train`'s one line."""
+
 # the order ready jobs start in: the longest chain (critic -> speech -> RCM warm start -> RCM -> SIL
 # (unseen) on val_unseen) first, the other stages by their length (pipeline v13 seed 1's seconds),
 # then the evaluations; a job not named here (none now) would start last
@@ -51,7 +56,7 @@ def lane_config(cfg: TrainConfig) -> TrainConfig:
 
 def train_in_lanes(cfg: TrainConfig, seed: int, base_out: Path, log=print) -> None:
     """Run every job of the seed that has not finished, up to `common.lanes` at a time. A job whose
-    process fails stops the others; RuntimeError names it and its log."""
+    process fails stops the others; LaneError names it and its log."""
     import torch.distributed as dist
 
     from .seed_stages import JOB_INPUTS, job_finished
@@ -79,7 +84,7 @@ def train_in_lanes(cfg: TrainConfig, seed: int, base_out: Path, log=print) -> No
                 if proc.exitcode != 0 or not finished(job):
                     log_file = out / f"{job}.log.jsonl"
                     where = f"its log: {log_file}; " if log_file.exists() else ""
-                    raise RuntimeError(f"seed {seed}, {job}: its lane process exited with {proc.exitcode} "
+                    raise LaneError(f"seed {seed}, {job}: its lane process exited with {proc.exitcode} "
                                        f"({where}its traceback above; run the pipeline again to resume)")
             ready = [j for j in pending if all(finished(i) for i in JOB_INPUTS[j])]
             for job in ready[:cfg.common.lanes - len(running)]:
@@ -90,7 +95,7 @@ def train_in_lanes(cfg: TrainConfig, seed: int, base_out: Path, log=print) -> No
                 log(f"[seed {seed}] {job}: started in a lane ({lane.common.threads} thread"
                     f"{'s' if lane.common.threads > 1 else ''}; {len(running)} running)")
             if pending and not running:
-                raise RuntimeError(f"seed {seed}: {', '.join(pending)} wait for inputs no job makes")
+                raise LaneError(f"seed {seed}: {', '.join(pending)} wait for inputs no job makes")
             time.sleep(POLL_SECONDS)
     finally:
         for proc in running.values():  # interrupted or failed: stop the other lanes (their state files stay)
