@@ -800,6 +800,7 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     # the command is the one run, as a user types it, not how this process was launched
     assert f"rcm_train pipeline --data {tiny_world} --out {tmp_path / 'runs'} --seeds 0 1" in first
     assert "## Language use" in first and "| ROC AUC of R_intr (val_unseen) | " in first
+    assert "| lanes | 1 | 1 |" in first and "| wall time of the invocation that finished the seed | " in first
     for row in ("RCM", "Speaker-Follower", "RCM + SIL (unseen)"):
         for summary in tables["per_seed"]:
             figures = summary["language"][row]["val_unseen"]
@@ -847,7 +848,8 @@ def test_pipeline_end_to_end_tables_plots_and_resume(tiny_world: Path, tmp_path:
     (kept / "summary.json").rename(tmp_path / "runs" / "seed0" / "summary.json")
     argv[argv.index("--results") + 1] = str(tmp_path / "res_b")
     assert main(argv) == 0
-    assert json.loads((tmp_path / "res_b" / "pipeline_time.json").read_text())["plots_seed"] == 1
+    timing = json.loads((tmp_path / "res_b" / "pipeline_time.json").read_text())
+    assert timing["plots_seed"] == 1 and all(timing["wall_seconds_per_seed"][s] > 0 for s in ("0", "1"))
     assert json.loads((tmp_path / "res_b" / "tables.json").read_text())["aggregate"] == \
         json.loads((tmp_path / "results" / "tables.json").read_text())["aggregate"]
     assert (tmp_path / "res_b" / "training_curves.png").stat().st_size > 10_000

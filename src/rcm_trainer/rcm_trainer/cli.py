@@ -340,7 +340,9 @@ def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") 
     # seed's own stage seconds (when its stages ran, perhaps in an earlier invocation) come too
     (results_dir / "pipeline_time.json").write_text(json.dumps({
         "seeds": seeds, "plots_seed": drawn, "wall_seconds": total,
-        "stage_seconds_per_seed": {str(s["seed"]): sum(s["timings"].values()) for s in done}}))
+        "stage_seconds_per_seed": {str(s["seed"]): sum(s["timings"].values()) for s in done},
+        # each seed's own, from its summary: the wall time of the invocation that finished it
+        "wall_seconds_per_seed": {str(s["seed"]): s.get("wall_seconds") for s in done}}))
     print((results_dir / "tables.md").read_text())
     print(f"pipeline wall time: {total:.0f} s for {len(seeds)} seeds")
     return 0 if report else 1

@@ -171,7 +171,9 @@ def write_tables(seeds: list[dict], out: Path, commands: list[str]) -> dict:
         text.append(f"| {stage} | " + " | ".join(cells) + " |")
     text += ["", "## Wall time of each stage (s)", "",
              "A stage resumed from its state file also counts the interrupted run's seconds up to its last "
-             "saved evaluation; '-': loaded from a checkpoint written before checkpoints stored stage times.", "",
+             "saved evaluation; '-': loaded from a checkpoint written before checkpoints stored stage times. "
+             "In lanes (`common.lanes` > 1) stages run side by side, each at its share of the threads, so "
+             "the seed's wall time is the last row, not the total.", "",
              "| stage | " + " | ".join(f"seed {s['seed']}" for s in seeds) + " |", "|---|" + "---|" * len(seeds)]
     stages = list(dict.fromkeys(k for s in seeds for k in s["timings"] if not k.startswith("eval ")))
 
@@ -183,6 +185,10 @@ def write_tables(seeds: list[dict], out: Path, commands: list[str]) -> dict:
     evals = [sum(v for k, v in s["timings"].items() if k.startswith("eval ")) for s in seeds]
     text.append("| evaluations | " + " | ".join(cell(v) for v in evals) + " |")
     text.append("| total timed | " + " | ".join(cell(sum(s["timings"].values())) for s in seeds) + " |")
+    # in lanes the stages overlap, so their sum is no wall time; a seed's summary records its own
+    text.append("| lanes | " + " | ".join(str(s.get("lanes", "-")) for s in seeds) + " |")
+    text.append("| wall time of the invocation that finished the seed | "
+                + " | ".join(cell(s.get("wall_seconds")) for s in seeds) + " |")
     (out / "tables.md").write_text("\n".join(text) + "\n")
     (out / "tables.json").write_text(json.dumps({"seeds": [s["seed"] for s in seeds], "aggregate": agg,
                                                  "findings": found, "per_seed": seeds,
