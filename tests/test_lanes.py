@@ -26,6 +26,11 @@ def test_every_job_has_its_place_in_the_lane_order() -> None:
     assert sorted(LANE_ORDER) == sorted(JOB_INPUTS)
 
 
+def test_the_jobs_train_the_stages_the_logs_name_in_their_order() -> None:
+    from rcm_trainer.stage_log import PIPELINE_STAGES  # what `rcm_train progress` reads, in this order
+    assert [s for s in STAGE_INPUTS if s != "augment"] == [stage for stage, _ in PIPELINE_STAGES]
+
+
 def test_two_lanes_train_and_evaluate_what_one_process_does(tiny_world: Path, tmp_path: Path) -> None:
     one = small_config(tiny_world, tmp_path / "one", "common.threads=1", *SHORT)
     alone = run_seed(one, 0, tmp_path / "one", log=lambda _: None)

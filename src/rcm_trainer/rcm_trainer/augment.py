@@ -25,7 +25,7 @@ from rcm_core.dataset import Episode
 from rcm_core.vocabulary import EOS, MAX_INSTRUCTION_TOKENS
 from rcm_world.generate import PathLimits, sample_paths
 
-from .context import Context
+from .context import Context, write_json_whole
 from .critic_stage import teacher_trajectories
 
 AUGMENT_CACHE = "augment.cache.json"  # its name in a run's out directory
@@ -68,9 +68,7 @@ def _read_cache(path: Path, key: str) -> tuple[list[Episode], float] | None:
 
 
 def _write_cache(path: Path, key: str, episodes: list[Episode], seconds: float) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps({"key": key, "seconds": seconds, "episodes": [asdict(e) for e in episodes]}))
-    tmp.replace(path)  # whole or not at all
+    write_json_whole(path, {"key": key, "seconds": seconds, "episodes": [asdict(e) for e in episodes]})
 
 
 def augmented_episodes(ctx: Context, critic: MatchingCritic, stage: str = "augment",

@@ -38,6 +38,14 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def write_json_whole(path: Path, obj: Any) -> None:
+    """`obj` as JSON in `path`, through a temporary file renamed over it: a sitting killed while it
+    writes leaves the previous file (or none), never half of one."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj))
+    tmp.replace(path)
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)

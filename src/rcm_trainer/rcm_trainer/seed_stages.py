@@ -25,7 +25,7 @@ from . import stage_log
 from .augment import AUGMENT_CACHE, speech
 from .beam_eval import beam_search
 from .config import TrainConfig
-from .context import Context, FitResult, seed_everything
+from .context import Context, FitResult, seed_everything, write_json_whole
 from .critic_check import critic_separation
 from .critic_stage import critic_info_from_log, pretrain_critic
 from .language_use import language_use, navigator_walker
@@ -64,6 +64,11 @@ def stage_seed(seed: int, stage: str) -> int:
     """The global RNG seed a stage starts from (its weights' initialisation, its dropout masks): one of
     its own, so a stage trains the same whether it runs after the others or alone in a lane."""
     return zlib.crc32(f"{seed}/{stage}".encode())
+
+
+def timing_name(stage: str) -> str:
+    """The stage's row in the wall-time table (the critic's has kept its longer name)."""
+    return "critic pre-training" if stage == "critic" else stage
 
 
 def stage_output(out: Path, stage: str) -> Path:
@@ -108,7 +113,7 @@ class SeedStages:
     def _loaded(self, stage: str, path: Path, kind: str) -> torch.nn.Module:
         """A stage loaded from its checkpoint keeps the seconds and the stage record saved with it."""
         model, extra = self.ctx.load_with_extra(path, kind)
-        name = "critic pre-training" if stage == "critic" else stage
+        name = timing_name(stage)
         seconds = extra.get("seconds")
         if isinstance(seconds, (int, float)):
             self.timings[name] = float(seconds)
@@ -129,7 +134,7 @@ class SeedStages:
             return self._loaded(stage, path, kind)
         inputs = {name: self.get(name) for name in STAGE_INPUTS[stage]}
         seed_everything(stage_seed(self.seed, stage))
-        name = "critic pre-training" if stage == "critic" else stage
+        name = timing_name(stage)
         if stage == "critic":
             model, self.info[stage] = self.timed(name, lambda: pretrain_critic(ctx),
                                                  lambda out: out[1]["resumed_seconds"])
@@ -221,10 +226,7 @@ def write_evaluation(stages: SeedStages, job: str) -> None:
     result = run_evaluation(stages, job)
     saved = {"inputs": _input_stats(stages.ctx.out, job), "result": result,
              "timings": {k: v for k, v in stages.timings.items() if k not in before}}
-    path = evaluation_file(stages.ctx.out, job)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(saved))
-    tmp.replace(path)
+    write_json_whole(evaluation_file(stages.ctx.out, job), saved)
 
 
 def read_evaluation(out: Path, job: str) -> dict | None:
