@@ -50,7 +50,7 @@ augment:
 supervised:
   iterations: 1500
   lr: 0.0005
-  patience: 6
+  patience: 12
   feedback: teacher
   student_weight: 0.5
   weight_decay: 0.0005

@@ -119,7 +119,10 @@ class SupervisedConfig:
     # the paper's 1e-4 reached val_unseen SR 20.7 % at iteration 100 and its plateau (~31 %) after
     # 400-700; 5e-4 reached 30.9 % at 100 and 33-35 % from 500 (world v3, measured): a deviation
     lr: float = 5e-4
-    patience: int = 6
+    # 12 since pipeline v16 (6 before): val_unseen SPL rises to the 1500 cap in every seed on world v5,
+    # with flat stretches of 250-300 iterations that 6 took for the peak (v15 seed 2's `sl_rcm` stopped
+    # at 1000 keeping 700, 36.8 %; continued, 39.4 % at 1450; docs/experiments.md, "Pipeline v16")
+    patience: int = 12
     # teacher: follow the shortest path (teacher forcing, as RCM's warm start); sample: follow actions
     # sampled from the policy and learn the teacher's action at each state reached (student forcing,
     # Speaker-Follower / R2R-EnvDrop); mixed: both on each batch, L_teacher + student_weight * L_sample
