@@ -77,7 +77,7 @@ class ModelConfig:
 class CriticStageConfig:
     # world v4: lr 1e-4 (the paper's) reached val_seen perplexity 5.35 at 2000 iterations, still
     # falling; lr 5e-4 with view_context 4.51 at 1000 and 4.32 at 2000, flat (docs/experiments.md, pipeline v5).
-    # 1000 since pipeline v15: at weight decay 0 and dropout 0.2 it reaches 3.90 on world v5, below the
+    # 1000 since pipeline v15: at weight decay 0 and dropout 0.2 it reaches 3.90-3.94 on world v5, below the
     # earlier defaults' 4.25 at 2000, in half the time (docs/experiments.md, "Pipeline v15")
     iterations: int = 1000
     lr: float = 5e-4
