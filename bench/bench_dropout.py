@@ -30,8 +30,7 @@ def step_times(data: Path, repeats: int) -> dict:
     import tempfile
 
     from rcm_trainer.context import Context, batches
-    from rcm_trainer.critic_stage import critic_scores
-    from rcm_trainer.reinforce import advantages, reinforce_loss
+    from rcm_trainer.reinforce import rl_loss
     from rcm_trainer.supervised import sl_loss
 
     from rcm_trainer.config import load_config
@@ -55,10 +54,7 @@ def step_times(data: Path, repeats: int) -> dict:
             return sl_loss(agent, ctx, next(it))
 
         def rl(ctx, agent, critic, opt, it, gen) -> torch.Tensor:
-            episodes = next(it)
-            ro = agent.rollout(ctx.env, episodes, "sample", generator=gen, record_critic=True)
-            r = critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in episodes]).numpy()
-            return reinforce_loss(ro, advantages(ro, r, ctx.cfg.rl), ctx.device)
+            return rl_loss(ctx, agent, critic, next(it), gen, ctx.cfg.rl)[0]
 
         out = {}
         for stage, loss_of in (("supervised", supervised), ("rl", rl)):

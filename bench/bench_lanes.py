@@ -27,8 +27,8 @@ def worker(data: str, kind: str, threads: int, steps: int, warmup: int, start, q
     import torch
     from rcm_core.critic import token_nll
     from rcm_trainer.context import Context, batches
-    from rcm_trainer.critic_stage import critic_scores, teacher_trajectories, token_batch
-    from rcm_trainer.reinforce import advantages, reinforce_loss
+    from rcm_trainer.critic_stage import teacher_trajectories, token_batch
+    from rcm_trainer.reinforce import rl_loss
     from rcm_trainer.supervised import sl_loss
 
     from rcm_trainer.config import load_config
@@ -48,9 +48,7 @@ def worker(data: str, kind: str, threads: int, steps: int, warmup: int, start, q
             if kind == "supervised":
                 return sl_loss(agent, ctx, batch)
             if kind == "rl":
-                ro = agent.rollout(ctx.env, batch, "sample", generator=gen, record_critic=True)
-                r = critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in batch]).numpy()
-                return reinforce_loss(ro, advantages(ro, r, ctx.cfg.rl), ctx.device)
+                return rl_loss(ctx, agent, critic, batch, gen, ctx.cfg.rl)[0]
             tokens, lengths = token_batch(ctx, [e.instruction for e in batch])
             panoramas, actions, n = teacher_trajectories(ctx.env, batch, ctx.device)
             with ctx.autocast():

@@ -158,6 +158,26 @@ def test_rl_samples_each_instruction_group_size_times(tiny_world: Path, tiny_mod
         small_config(tiny_world, tmp_path, "rl.group_size=0")
 
 
+def test_rl_step_adds_the_supervised_loss_at_sl_weight(tiny_world: Path, tiny_models: dict, tmp_path: Path) -> None:
+    from rcm_trainer.context import Context
+    from rcm_trainer.reinforce import rl_loss
+    from rcm_trainer.supervised import sl_loss
+
+    ctx = Context.create(small_config(tiny_world, tmp_path))
+    nav, critic = ctx.load_navigator(tiny_models["navigator"]).eval(), ctx.load_critic(tiny_models["critic"])
+    agent, batch = ctx.agent(nav), ctx.dataset.splits["train"][:8]  # eval mode: no dropout draws
+
+    def loss(sl_weight: float) -> float:
+        cfg = replace(ctx.cfg.rl, sl_weight=sl_weight)
+        value, info = rl_loss(ctx, agent, critic, batch, torch.Generator().manual_seed(3), cfg)
+        assert 0.0 <= info["train_success"] <= 1.0 and "r_intr" in info
+        return value.item()
+
+    sl = sl_loss(agent, ctx, batch).item()
+    assert sl > 0
+    assert loss(0.5) - loss(0.0) == pytest.approx(0.5 * sl, rel=1e-4, abs=1e-5)
+
+
 @pytest.mark.parametrize("item, message", [("common.batch_size=0", "common.batch_size must be in 1..4096, got 0"),
                                            ("common.batch_size=5000", "common.batch_size must be in 1..4096"),
                                            ("common.max_steps=0", "common.max_steps must be in 1..1000, got 0"),

@@ -29,6 +29,7 @@ POLL_SECONDS = 0.5
 class LaneError(RuntimeError):
     """A job failed in its lane (or the jobs cannot all start): named, for `rcm_train`'s one line."""
 
+
 # the order ready jobs start in: the longest chain (critic -> speech -> RCM warm start -> RCM -> SIL
 # (unseen) on val_unseen) first, the other stages by their length (pipeline v13 seed 1's seconds),
 # then the evaluations; a job not named here (none now) would start last

@@ -126,6 +126,31 @@ def reinforce_loss(ro: Rollout, adv: np.ndarray, device: torch.device) -> torch.
     return -(torch.from_numpy(adv).float().to(device) * logp * mask).sum() / logp.shape[1]
 
 
+def rl_loss(ctx: Context, agent, critic: MatchingCritic | None, batch: list[Episode], gen: torch.Generator,
+            cfg, value: ValueBaseline | None = None,
+            value_opt: torch.optim.Optimizer | None = None) -> tuple[torch.Tensor, dict]:
+    """The loss of one RL step on `batch` (sampled walks, their rewards and every switch of `cfg`) and
+    what the stage logs of it; with `value`, V takes its own Adam step first. The stage and the
+    benchmarks (bench/bench_lanes.py, bench/bench_dropout.py) time the same step."""
+    ro = agent.rollout(ctx.env, batch, "sample", generator=gen, record_critic=cfg.intrinsic,
+                       record_states=value is not None)
+    r_intr = critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in batch]).cpu().numpy() \
+        if cfg.intrinsic else None
+    info = {}
+    values = None
+    if value is not None:
+        values, info["value_loss"] = value_step(value, value_opt, ro, returns(ro, r_intr, cfg), ctx.world_size)
+    loss = reinforce_loss(ro, advantages(ro, r_intr, cfg, values), ctx.device)
+    if cfg.sl_weight > 0:
+        loss = loss + cfg.sl_weight * sl_loss(agent, ctx, batch)
+    if cfg.entropy_weight > 0:
+        loss = loss - cfg.entropy_weight * (torch.stack(ro.entropy) * ro.active_mask()).sum() / len(batch)
+    info["train_success"] = float((ro.final_distance < cfg.success_distance).mean())
+    if r_intr is not None:
+        info["r_intr"] = float(r_intr.mean())
+    return loss, info
+
+
 def train_rl(ctx: Context, model: Navigator, critic: MatchingCritic | None, stage: str,
              extra: list[Episode] | None = None) -> FitResult:
     cfg = ctx.cfg.rl
@@ -145,23 +170,7 @@ def train_rl(ctx: Context, model: Navigator, critic: MatchingCritic | None, stag
 
     def step(_: int) -> tuple[torch.Tensor, dict]:
         batch = [e for e in next(it) for _ in range(group)]  # each instruction's samples side by side
-        ro = agent.rollout(ctx.env, batch, "sample", generator=gen, record_critic=cfg.intrinsic,
-                           record_states=value is not None)
-        r_intr = critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in batch]).cpu().numpy() \
-            if cfg.intrinsic else None
-        info = {}
-        values = None
-        if value is not None:
-            values, info["value_loss"] = value_step(value, value_opt, ro, returns(ro, r_intr, cfg), ctx.world_size)
-        loss = reinforce_loss(ro, advantages(ro, r_intr, cfg, values), ctx.device)
-        if cfg.sl_weight > 0:
-            loss = loss + cfg.sl_weight * sl_loss(agent, ctx, batch)
-        if cfg.entropy_weight > 0:
-            loss = loss - cfg.entropy_weight * (torch.stack(ro.entropy) * ro.active_mask()).sum() / len(batch)
-        info["train_success"] = float((ro.final_distance < cfg.success_distance).mean())
-        if r_intr is not None:
-            info["r_intr"] = float(r_intr.mean())
-        return loss, info
+        return rl_loss(ctx, agent, critic, batch, gen, cfg, value, value_opt)
 
     return fit(ctx, stage, model, cfg.lr, cfg.iterations, cfg.patience, step,
                lambda: selection_score(ctx, model), "spl", weight_decay=cfg.weight_decay,
