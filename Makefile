@@ -71,9 +71,9 @@ bench: world
 	$(BIN)/python bench/bench_lanes.py --data $(DATA)/default --out bench/out/lanes.json
 
 # The paper's tables on the default world (3 seeds; under an hour each on 2 cores, in two lanes):
-# pipeline v16 on world v5; resumes per seed and stage, and takes a seed kept in results/v16/seedN/
+# pipeline v17 on world v5; resumes per seed and stage, and takes a seed kept in results/v17/seedN/
 results: world
-	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/v16 --seeds 0 1 2 --results results/v16 --set rl.iterations=600 --set rl.patience=100
+	$(BIN)/rcm_train pipeline --data $(DATA)/default --out runs/v17 --seeds 0 1 2 --results results/v17 --set rl.iterations=600 --set rl.patience=100 --set supervised.speaker_follower_iterations=2000
 
 # pipeline v12's schedule on its world, v4 (140-160 min a seed on 2 cores with AMX bf16); resumes per
 # seed and stage, and takes a seed kept in results/v12/seedN/ without training it again

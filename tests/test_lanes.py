@@ -100,3 +100,21 @@ def test_a_kept_evaluation_is_read_only_while_its_checkpoints_are_unchanged(tmp_
     assert read_evaluation(tmp_path, job) is None
     checkpoint.unlink()
     assert read_evaluation(tmp_path, job) is None  # its stage's checkpoint is gone
+
+
+def test_the_speaker_follower_stage_runs_to_its_own_cap(tiny_world: Path, tmp_path: Path) -> None:
+    """`supervised.speaker_follower_iterations` caps `sl_seq2seq_aug` alone; the other supervised stages
+    keep `supervised.iterations`, and the stages after it see the configuration unchanged."""
+    from rcm_trainer.seed_stages import SeedStages, seed_context
+
+    cfg = small_config(tiny_world, tmp_path, "common.threads=1", *SHORT, "supervised.patience=100",
+                       "supervised.speaker_follower_iterations=5")
+    stages = SeedStages(seed_context(cfg, 0, tmp_path), log=lambda _: None)
+    stages.get("sl_seq2seq_aug")
+    stages.get("sl_seq2seq")
+    assert stages.info["sl_seq2seq_aug"]["iterations"] == 5
+    assert stages.info["sl_seq2seq"]["iterations"] == 3
+    assert [h["iteration"] for h in stages.info["sl_seq2seq_aug"]["history"]] == [0, 2, 4, 5]
+    assert stages.ctx.cfg.supervised.iterations == 3
+    with pytest.raises(ValueError, match="supervised.speaker_follower_iterations"):
+        small_config(tiny_world, tmp_path, "supervised.speaker_follower_iterations=-1")

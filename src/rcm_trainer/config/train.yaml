@@ -51,6 +51,7 @@ supervised:
   iterations: 1500
   lr: 0.0005
   patience: 12
+  speaker_follower_iterations: 0
   feedback: teacher
   student_weight: 0.5
   weight_decay: 0.0005

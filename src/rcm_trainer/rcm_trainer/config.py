@@ -123,6 +123,11 @@ class SupervisedConfig:
     # with flat stretches of 250-300 iterations that 6 took for the peak (v15 seed 2's `sl_rcm` stopped
     # at 1000 keeping 700, 36.8 %; continued, 39.4 % at 1450; docs/experiments.md, "Pipeline v16")
     patience: int = 12
+    # > 0: the cap of the pipeline's Speaker-Follower stage (`sl_seq2seq_aug`) instead of `iterations`
+    # (0: `iterations`). `make results` sets 2000 since pipeline v17: at 1500 that stage's val_unseen
+    # SPL was still rising in two of v16's three seeds, and the hour holds 500 more iterations of one
+    # stage, not of all three (docs/experiments.md, "Pipeline v17")
+    speaker_follower_iterations: int = 0
     # teacher: follow the shortest path (teacher forcing, as RCM's warm start); sample: follow actions
     # sampled from the policy and learn the teacher's action at each state reached (student forcing,
     # Speaker-Follower / R2R-EnvDrop); mixed: both on each batch, L_teacher + student_weight * L_sample
@@ -333,6 +338,9 @@ def check_ranges(cfg: TrainConfig) -> TrainConfig:
     if not 0 <= cfg.supervised.names_contrast_swaps <= 100:
         raise ValueError(f"supervised.names_contrast_swaps must be in [0, 100], got "
                          f"{cfg.supervised.names_contrast_swaps}")
+    if not 0 <= cfg.supervised.speaker_follower_iterations <= 1_000_000:
+        raise ValueError(f"supervised.speaker_follower_iterations must be in [0, 1000000] (0 = supervised.iterations), "
+                         f"got {cfg.supervised.speaker_follower_iterations}")
     if cfg.critic.select not in CRITIC_SELECT:
         raise ValueError(f"critic.select must be one of {', '.join(CRITIC_SELECT)}, got {cfg.critic.select!r}")
     for key in ("critic", "supervised"):

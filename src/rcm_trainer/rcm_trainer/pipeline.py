@@ -53,7 +53,8 @@ MACHINE_KEYS = ("data", "out", "seed", "device", "threads", "lanes", "precision"
 # the record while they hold it, so earlier summaries (results/v12/) still match what they trained.
 ADDED_KEYS: dict[str, dict[str, object]] = {"common": {"vocabulary": ""},
                                              "critic": {"select": "perplexity", "select_split": "val_seen"},
-                                             "supervised": {"names_contrast": 0.0, "names_contrast_swaps": 0},
+                                             "supervised": {"names_contrast": 0.0, "names_contrast_swaps": 0,
+                                                            "speaker_follower_iterations": 0},
                                              # before them SIL (unseen) explored explore_limit (384) and ran iterations
                                              "sil": {"unseen_explore_limit": 384, "unseen_passes": 0.0}}
 

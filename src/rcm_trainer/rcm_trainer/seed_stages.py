@@ -144,7 +144,14 @@ class SeedStages:
         if stage.startswith("sl_"):
             model = ctx.new_navigator(cross_modal=stage == "sl_rcm")
             extra = inputs.get("augment", [])
-            self.info[stage] = vars(self.timed(name, lambda: train_supervised(ctx, model, stage, extra), _resumed))
+            saved = ctx.cfg.supervised
+            if stage == "sl_seq2seq_aug" and saved.speaker_follower_iterations > 0:
+                ctx.cfg.supervised = replace(saved, iterations=saved.speaker_follower_iterations)
+            try:
+                self.info[stage] = vars(self.timed(name, lambda: train_supervised(ctx, model, stage, extra),
+                                                   _resumed))
+            finally:
+                ctx.cfg.supervised = saved
         elif stage.startswith("rl_"):
             init = inputs["sl_seq2seq_aug" if stage == "rl_seq2seq" else "sl_rcm"]
             model = copy.deepcopy(init)
