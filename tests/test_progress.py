@@ -48,6 +48,11 @@ def test_progress_reads_a_resumed_stage_and_estimates_what_is_left(tmp_path: Pat
     # a stage not started: three evaluations after its start's at the least, its cap at the most;
     # supervised ones take sl_rcm's rate, RL and SIL are unmeasured
     assert (phases["sl_seq2seq"]["left_at_least"], phases["sl_seq2seq"]["left_at_most"]) == (30, 100)
+    # the Speaker-Follower stage runs to a cap of its own when one is set
+    assert phases["sl_seq2seq_aug"]["left_at_most"] == 100
+    sf_cfg = load_config(sets=["supervised.iterations=100", "supervised.speaker_follower_iterations=150"])
+    sf = seed_progress(sf_cfg, run)
+    assert {p["name"]: p["left_at_most"] for p in sf["phases"]}["sl_seq2seq_aug"] == 150
     assert phases["rl_rcm"]["left_at_most"] == 40
     assert report["seconds_left_at_least"] == pytest.approx(2.0 * (14 + 30 + 30))
     assert report["seconds_left_at_most"] == pytest.approx(2.0 * (64 + 100 + 100))

@@ -159,6 +159,13 @@ class SupervisedConfig:
     names_contrast: float = 0.0
     names_contrast_swaps: int = 0  # > 0: the contrast swaps only this many names, drawn at random; 0 = all
 
+    def stage_iterations(self, stage: str) -> int:
+        """The cap of supervised stage `stage`: `speaker_follower_iterations` for the pipeline's
+        Speaker-Follower stage (`sl_seq2seq_aug`) when that is > 0, `iterations` for every other."""
+        if stage == "sl_seq2seq_aug" and self.speaker_follower_iterations > 0:
+            return self.speaker_follower_iterations
+        return self.iterations
+
 
 @dataclass
 class RLConfig:

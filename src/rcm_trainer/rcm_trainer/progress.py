@@ -53,7 +53,8 @@ def stage_phases(cfg: TrainConfig, stage: str, section: str) -> list[Phase]:
     """The fit loops `stage` runs under `cfg`, named as they log (`<stage>_anneal`, `<stage>_round<k>`)."""
     sec = getattr(cfg, section)
     scored = not (section == "sil" and stage != "sil_train")
-    first = Phase(stage, section, sec.iterations, sec.patience, scored, lower_is_better=section == "critic")
+    cap = sec.stage_iterations(stage) if section == "supervised" else sec.iterations
+    first = Phase(stage, section, cap, sec.patience, scored, lower_is_better=section == "critic")
     out = [first]
     if section == "supervised" and sec.anneal_iterations > 0:
         out.append(Phase(f"{stage}_anneal", section, sec.anneal_iterations, sec.patience, True))

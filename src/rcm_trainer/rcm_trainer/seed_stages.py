@@ -145,8 +145,7 @@ class SeedStages:
             model = ctx.new_navigator(cross_modal=stage == "sl_rcm")
             extra = inputs.get("augment", [])
             saved = ctx.cfg.supervised
-            if stage == "sl_seq2seq_aug" and saved.speaker_follower_iterations > 0:
-                ctx.cfg.supervised = replace(saved, iterations=saved.speaker_follower_iterations)
+            ctx.cfg.supervised = replace(saved, iterations=saved.stage_iterations(stage))
             try:
                 self.info[stage] = vars(self.timed(name, lambda: train_supervised(ctx, model, stage, extra),
                                                    _resumed))
