@@ -11,6 +11,7 @@ once the seed's summary holds it.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import time
@@ -58,6 +59,18 @@ STAGE_INPUTS: dict[str, tuple[str, ...]] = {
     "sl_seq2seq": (), "rl_rcm": ("critic", "augment", "sl_rcm"), "rl_no_intrinsic": ("critic", "augment", "sl_rcm"),
     "rl_seq2seq": ("critic", "augment", "sl_seq2seq_aug"), "sil_train": ("critic", "rl_rcm"),
     "sil_unseen_val": ("critic", "rl_rcm"), "sil_unseen_test": ("critic", "rl_rcm")}
+
+
+@contextlib.contextmanager
+def section_replaced(ctx: Context, section: str, **changes):
+    """`ctx.cfg.<section>` with `changes` while the block runs (one stage's variant of its section),
+    restored after it, whatever happens."""
+    saved = getattr(ctx.cfg, section)
+    setattr(ctx.cfg, section, replace(saved, **changes))
+    try:
+        yield
+    finally:
+        setattr(ctx.cfg, section, saved)
 
 
 def stage_seed(seed: int, stage: str) -> int:
@@ -144,23 +157,16 @@ class SeedStages:
         if stage.startswith("sl_"):
             model = ctx.new_navigator(cross_modal=stage == "sl_rcm")
             extra = inputs.get("augment", [])
-            saved = ctx.cfg.supervised
-            ctx.cfg.supervised = replace(saved, iterations=saved.stage_iterations(stage))
-            try:
+            with section_replaced(ctx, "supervised", iterations=ctx.cfg.supervised.stage_iterations(stage)):
                 self.info[stage] = vars(self.timed(name, lambda: train_supervised(ctx, model, stage, extra),
                                                    _resumed))
-            finally:
-                ctx.cfg.supervised = saved
         elif stage.startswith("rl_"):
             init = inputs["sl_seq2seq_aug" if stage == "rl_seq2seq" else "sl_rcm"]
             model = copy.deepcopy(init)
-            saved = ctx.cfg.rl
-            ctx.cfg.rl = replace(saved, intrinsic=False) if stage == "rl_no_intrinsic" else saved
-            try:
+            changes = {"intrinsic": False} if stage == "rl_no_intrinsic" else {}
+            with section_replaced(ctx, "rl", **changes):
                 self.info[stage] = vars(self.timed(name, lambda: train_rl(ctx, model, inputs["critic"], stage,
                                                                           inputs["augment"]), _resumed))
-            finally:
-                ctx.cfg.rl = saved
         else:
             model = copy.deepcopy(inputs["rl_rcm"])
             split = stage_log.SIL_STAGE_SPLITS[stage]
