@@ -11,6 +11,8 @@ from pathlib import Path
 import networkx as nx
 import pytest
 from conftest import vid
+from hypothesis import given
+from hypothesis import strategies as st
 from rcm_core.dataset import R2RDataset
 from rcm_core.errors import DataError
 from rcm_core.metrics import cls, dtw, evaluate, ndtw, parse_results, sdtw
@@ -45,6 +47,28 @@ def test_repeats_collapse_and_sdtw_threshold_is_inclusive(grid_dist) -> None:
     assert sdtw(far, ref, grid_dist) == 0.0
     end3 = [(0, 0), (0, 1), (0, 2), (1, 2)]  # distance 3 from (2, 0)
     assert sdtw(end3, ref, grid_dist, threshold=3.0) == pytest.approx(ndtw(end3, ref, grid_dist))
+
+
+def _full_table_dtw(pred: list, ref: list, dist) -> float:
+    """DTW as its definition writes it: the whole (n + 1) x (m + 1) table."""
+    table = [[math.inf] * (len(ref) + 1) for _ in range(len(pred) + 1)]
+    table[0][0] = 0.0
+    for i in range(1, len(pred) + 1):
+        for j in range(1, len(ref) + 1):
+            table[i][j] = dist(pred[i - 1], ref[j - 1]) + min(table[i - 1][j], table[i][j - 1], table[i - 1][j - 1])
+    return table[-1][-1]
+
+
+@given(st.lists(st.integers(0, 11), max_size=12), st.lists(st.integers(0, 11), max_size=9))
+def test_row_by_row_dtw_is_the_full_table_exactly(pred: list[int], ref: list[int]) -> None:
+    """The metric's one-row-at-a-time DTW gives the full table's sums to the last bit (empty paths
+    included: 0 for two empty ones, inf for one)."""
+    def dist(a: int, b: int) -> float:  # a grid's Euclidean distance: irrational sums, so rounding shows
+        return math.hypot(a % 4 - b % 4, a // 4 - b // 4) * 1.1
+
+    assert dtw(pred, ref, dist) == _full_table_dtw(pred, ref, dist)
+    if pred and ref:
+        assert sdtw(pred, ref, dist, ndtw_value=ndtw(pred, ref, dist)) == sdtw(pred, ref, dist)
 
 
 def _results(trajs: dict[str, list[str]]) -> list[dict]:

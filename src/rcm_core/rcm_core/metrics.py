@@ -41,14 +41,16 @@ def path_length(nodes: Sequence[Hashable], dist: Dist) -> float:
 
 
 def dtw(pred: Sequence[Hashable], ref: Sequence[Hashable], dist: Dist) -> float:
-    n, m = len(pred), len(ref)
-    table = np.full((n + 1, m + 1), np.inf)
-    table[0, 0] = 0.0
-    for i in range(1, n + 1):
-        for j in range(1, m + 1):
-            best = min(table[i - 1, j], table[i, j - 1], table[i - 1, j - 1])
-            table[i, j] = dist(pred[i - 1], ref[j - 1]) + best
-    return float(table[n, m])
+    """The dynamic-time-warping cost of `pred` against `ref`, one table row at a time in Python
+    floats (the same sums as a full numpy table, several times faster at R2R's path lengths)."""
+    inf = math.inf
+    above = [0.0] + [inf] * len(ref)  # row i - 1 of the table; row 0 is 0 at j = 0, inf elsewhere
+    for p in pred:
+        row = [inf]
+        for j, r in enumerate(ref, 1):
+            row.append(dist(p, r) + min(above[j], row[j - 1], above[j - 1]))
+        above = row
+    return float(above[-1])
 
 
 def ndtw(pred: Sequence[Hashable], ref: Sequence[Hashable], dist: Dist,
@@ -58,9 +60,12 @@ def ndtw(pred: Sequence[Hashable], ref: Sequence[Hashable], dist: Dist,
 
 
 def sdtw(pred: Sequence[Hashable], ref: Sequence[Hashable], dist: Dist,
-         threshold: float = SUCCESS_DISTANCE) -> float:
+         threshold: float = SUCCESS_DISTANCE, ndtw_value: float | None = None) -> float:
+    """nDTW where the path ends within `threshold` of the goal, else 0; `ndtw_value`: nDTW of the same
+    paths when the caller has it."""
     q = collapse_repeats(pred)
-    return ndtw(q, ref, dist, threshold) * float(dist(q[-1], ref[-1]) <= threshold)
+    fidelity = ndtw(q, ref, dist, threshold) if ndtw_value is None else ndtw_value
+    return fidelity * float(dist(q[-1], ref[-1]) <= threshold)
 
 
 def cls(pred: Sequence[Hashable], ref: Sequence[Hashable], dist: Dist,
@@ -122,11 +127,12 @@ def score_episode(episode: Episode, trajectory: Sequence[str], dataset: R2RDatas
     shortest = dist(start, goal)
     success = float(ne < SUCCESS_DISTANCE)
     ref = [g.index[v] for v in episode.path]
+    fidelity = ndtw(idx, ref, dist)
     return EpisodeScore(
         instr_id=episode.instr_id, nav_error=ne, oracle_error=oracle, success=success,
         oracle_success=float(oracle < SUCCESS_DISTANCE), path_length=pl,
         spl=success * shortest / max(pl, shortest) if max(pl, shortest) > 0 else success,
-        ndtw=ndtw(idx, ref, dist), sdtw=sdtw(idx, ref, dist), cls=cls(idx, ref, dist),
+        ndtw=fidelity, sdtw=sdtw(idx, ref, dist, ndtw_value=fidelity), cls=cls(idx, ref, dist),
         steps=len(collapse_repeats(idx)) - 1)
 
 

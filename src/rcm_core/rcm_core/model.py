@@ -231,10 +231,22 @@ class EncodedInstruction(NamedTuple):
         return EncodedInstruction(self.words.expand(n, -1, -1), self.mask.expand(n, -1), self.keys.expand(n, -1, -1))
 
 
+class PanoramaKeys(NamedTuple):
+    """The attention keys of panoramas [B, T, 36, D+128]: the history attention's [B, T, 36, A_h] and,
+    in the cross-modal navigator, the visual attention's [B, T, 36, A_v] (else None). They depend on
+    the views alone, so a caller that sees a view again with the same weights and no dropout may pass
+    them in (`Navigator.panorama_keys`; rcm_core.panorama_keys caches them for an evaluation)."""
+
+    history: torch.Tensor
+    visual: torch.Tensor | None
+
+
 class Walk(NamedTuple):
     """A walk's history side (`Navigator.walk_sequence`): the dropped-out panoramas [B, T, 36, D+128],
     the history contexts v_t [B, T, D+128], h_t [B, T, H], h before the first step [B, H], the state
-    after the last, and c_text [B, T, H] when the recurrence read it (`text_feedback`), else None."""
+    after the last, c_text [B, T, H] when the recurrence read it (`text_feedback`), else None, and
+    the visual attention's keys [B, T, 36, A_v] when the caller passed them (else `score_walk`
+    computes them)."""
 
     pano: torch.Tensor
     v_t: torch.Tensor
@@ -242,6 +254,7 @@ class Walk(NamedTuple):
     h_start: torch.Tensor
     state: tuple[torch.Tensor, ...]
     c_text: torch.Tensor | None
+    visual_keys: torch.Tensor | None = None
 
 
 class InstructionEncoder(nn.Module):
@@ -340,21 +353,23 @@ class TrajectoryCell(nn.Module):
         return CellWeights(w[:, :d].to(dtype), w[:, d:2 * d].to(dtype), self.lstm.bias_ih.to(dtype), w_r)
 
     def sequence(self, panoramas: torch.Tensor, prev_actions: torch.Tensor, state: tuple[torch.Tensor, ...],
-                 active: torch.Tensor | None = None, weights: CellWeights | None = None, read: Reader | None = None
+                 active: torch.Tensor | None = None, weights: CellWeights | None = None, read: Reader | None = None,
+                 keys: torch.Tensor | None = None
                  ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, ...], torch.Tensor | None]:
         """panoramas [B, T, 36, D+128], prev_actions [B, T, D+128] (a_{t-1}) -> (v_t [B, T, D+128],
         h_t [B, T, H], the final state, what `read` returned at each step [B, T, R] or None). Where
         `active` [B, T] is False the state is carried over unchanged (finished trajectories); h_t is
         still reported there. `weights`: `split_weights`, when the caller runs many sequences (one
         step each) with the same parameters. With `read_dim` > 0, `read` gives the context the next
-        step's LSTM input gets back (state[2] holds the last one)."""
+        step's LSTM input gets back (state[2] holds the last one). `keys`: the history attention's
+        keys of `panoramas` [B, T, 36, A] when the caller has them (`PanoramaKeys.history`)."""
         if bool(self.read_dim) != (read is not None):
             raise ValueError("a trajectory cell with read_dim > 0 needs `read`, and only such a cell takes one")
         dtype = compute_dtype(panoramas)
         w_v, w_a, bias, w_r = weights if weights is not None else self.split_weights(dtype)
         # Per-step pieces come from unbind, whose backward stacks the steps' gradients once (indexing
         # [:, i] would build and add a full-size gradient per step).
-        keys = self.history_attention.w_x(panoramas).unbind(1)  # T x [B, 36, A]
+        keys = (self.history_attention.w_x(panoramas) if keys is None else keys).unbind(1)  # T x [B, 36, A]
         prev_gates = F.linear(prev_actions.to(dtype), w_a, bias).unbind(1)  # T x [B, 4H]
         h, c = state[0], state[1]
         back = state[2] if read is not None else None
@@ -426,30 +441,44 @@ class Navigator(nn.Module):
 
     def step(self, instruction: EncodedInstruction, panorama: torch.Tensor, candidates: torch.Tensor,
              cand_mask: torch.Tensor, prev_action: torch.Tensor, state: tuple[torch.Tensor, ...],
-             weights: CellWeights | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+             weights: CellWeights | None = None, keys: PanoramaKeys | None = None
+             ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         """One decision. panorama [B, 36, D+128], candidates [B, K, D+128] (0 = STOP) -> logits [B, K] (fp32).
-        A rollout passes `weights` (`self.trajectory.split_weights`) to split the LSTM weight once."""
+        A rollout passes `weights` (`self.trajectory.split_weights`) to split the LSTM weight once, and
+        may pass the panorama's `keys` ([B, 36, A] each) when it has them cached."""
+        if keys is not None:
+            keys = PanoramaKeys(*(None if k is None else k[:, None] for k in keys))
         logits, state = self.decide_sequence(instruction, panorama[:, None], candidates[:, None], cand_mask[:, None],
-                                             prev_action[:, None], state, weights)
+                                             prev_action[:, None], state, weights, keys)
         return logits[:, 0], state
 
     def decide_sequence(self, instruction: EncodedInstruction, panoramas: torch.Tensor, candidates: torch.Tensor,
                         cand_mask: torch.Tensor, prev_actions: torch.Tensor,
-                        state: tuple[torch.Tensor, ...] | None = None, weights: CellWeights | None = None
-                        ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+                        state: tuple[torch.Tensor, ...] | None = None, weights: CellWeights | None = None,
+                        keys: PanoramaKeys | None = None) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         """T decisions whose previous actions are known in advance: panoramas [B, T, 36, D+128],
         candidates [B, T, K, D+128], cand_mask [B, T, K], prev_actions [B, T, D+128] (a_{t-1}; zeros at
         the start) -> (logits [B, T, K] in fp32, the state after the last step). `walk_sequence` then
         `score_walk`, in this order (the dropout masks are drawn in it)."""
-        walk = self.walk_sequence(panoramas, prev_actions, state, weights, instruction)
+        walk = self.walk_sequence(panoramas, prev_actions, state, weights, instruction, keys)
         return self.score_walk(instruction, walk, candidates, cand_mask), walk.state
+
+    def panorama_keys(self, panoramas: torch.Tensor) -> PanoramaKeys:
+        """The attention keys of panoramas [B, T, 36, D+128], as `walk_sequence` and `score_walk`
+        compute them (after the views' dropout, so the same only in evaluation mode)."""
+        pano = self.drop_views(panoramas.to(compute_dtype(panoramas)))
+        visual = self.visual_attention.w_x(pano) if self.visual_attention is not None else None
+        return PanoramaKeys(self.trajectory.history_attention.w_x(pano), visual)
 
     def walk_sequence(self, panoramas: torch.Tensor, prev_actions: torch.Tensor,
                       state: tuple[torch.Tensor, ...] | None = None, weights: CellWeights | None = None,
-                      instruction: EncodedInstruction | None = None) -> Walk:
+                      instruction: EncodedInstruction | None = None, keys: PanoramaKeys | None = None) -> Walk:
         """The trajectory LSTM's recurrence over T steps (the history context), which reads no words
         unless `text_feedback` (then `instruction` is needed): so one walk can be scored under several
-        instructions (`score_walk`; supervised.names_contrast)."""
+        instructions (`score_walk`; supervised.names_contrast). `keys`: `panorama_keys(panoramas)`,
+        when the caller has them (evaluation mode only: they skip the views' dropout)."""
+        if keys is not None and self.training and self.drop.p > 0:
+            raise ValueError("cached panorama keys skip the views' dropout: pass them in evaluation mode only")
         b = panoramas.shape[0]
         dtype = compute_dtype(panoramas)
         # cast once (the views feed two key projections and two weighted sums), then drop out
@@ -465,8 +494,9 @@ class Navigator(nn.Module):
             def read(h_prev: torch.Tensor, h_now: torch.Tensor) -> torch.Tensor:
                 query = h_now if self.cfg.cross_modal else h_prev
                 return self.text_attention(self.drop(query), words, word_mask, keys=text_keys)[0]
-        v_t, h_t, state, c_text = self.trajectory.sequence(pano, prev_actions, state, weights=weights, read=read)
-        return Walk(pano, v_t, h_t, h_start, state, c_text)
+        v_t, h_t, state, c_text = self.trajectory.sequence(pano, prev_actions, state, weights=weights, read=read,
+                                                           keys=None if keys is None else keys.history)
+        return Walk(pano, v_t, h_t, h_start, state, c_text, None if keys is None else keys.visual)
 
     def score_walk(self, instruction: EncodedInstruction, walk: Walk, candidates: torch.Tensor,
                    cand_mask: torch.Tensor) -> torch.Tensor:
@@ -479,7 +509,9 @@ class Navigator(nn.Module):
         if self.cfg.cross_modal:
             if c_text is None:  # h_t does not depend on c_text: all T steps at once
                 c_text, _ = self.text_attention(self.drop(h_t), words, word_mask, keys=text_keys)  # [B, T, H]
-            seen = self.visual_attention(c_text.reshape(b * t, -1), pano.reshape(b * t, views, d), strength=self.gated)
+            cached = None if walk.visual_keys is None else walk.visual_keys.reshape(b * t, views, -1)
+            seen = self.visual_attention(c_text.reshape(b * t, -1), pano.reshape(b * t, views, d), keys=cached,
+                                         strength=self.gated)
             c_vis = seen[0].view(b, t, d)
         else:  # seq2seq: h_{t-1} queries the words; the history context is the visual context
             if c_text is None:

@@ -17,6 +17,7 @@ from .conventions import EVAL_CHUNK, STOP
 from .env import BatchObservation, PanoramicEnv
 from .env_dropout import apply_masks
 from .model import EncodedInstruction, Navigator, autocast, compute_dtype
+from .panorama_keys import PanoramaKeyCache
 from .vocabulary import Vocabulary
 
 COMPACT_AT = 0.75  # without gradients, finished episodes leave the batch once this share of it still runs
@@ -105,16 +106,21 @@ class NavigatorAgent:
         return self.policy.encode(torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
 
     def rollout_all(self, env: PanoramicEnv, episodes: list, mode: str = "greedy",
-                    generator: torch.Generator | None = None, chunk: int = EVAL_CHUNK) -> list[dict]:
+                    generator: torch.Generator | None = None, chunk: int = EVAL_CHUNK,
+                    cache_keys: bool = True) -> list[dict]:
         """The R2R results of every episode, in the given order (evaluation). Episodes run in chunks of
         similar instruction length, so each chunk's padding, and with it the instruction LSTM's and the
-        textual attention's work, follows its own longest instruction."""
+        textual attention's work, follows its own longest instruction. Without gradients and in
+        evaluation mode, the panoramas' attention keys are computed once per state over all chunks
+        (rcm_core.panorama_keys; `cache_keys=False` computes them at every decision, the same figures)."""
         lengths = [len(self.vocab.encode(e.instruction)) for e in episodes]
         order = sorted(range(len(episodes)), key=lambda i: lengths[i])
         results: list[dict] = [{}] * len(episodes)
+        cached = cache_keys and not torch.is_grad_enabled() and not self.policy.training
+        cache = PanoramaKeyCache(self.policy) if cached else None
         for start in range(0, len(order), chunk):
             picked = order[start:start + chunk]
-            ro = self.rollout(env, [episodes[i] for i in picked], mode, generator=generator)
+            ro = self.rollout(env, [episodes[i] for i in picked], mode, generator=generator, key_cache=cache)
             for i, result in zip(picked, ro.results):
                 results[i] = result
         return results
@@ -122,7 +128,8 @@ class NavigatorAgent:
     def rollout(self, env: PanoramicEnv, episodes: list, mode: str = "greedy",
                 replay: list[list[int]] | None = None, generator: torch.Generator | None = None,
                 record_critic: bool = False, temperature: float = 1.0, record_states: bool = False,
-                feature_masks: torch.Tensor | None = None, contrast: list[str] | None = None) -> Rollout:
+                feature_masks: torch.Tensor | None = None, contrast: list[str] | None = None,
+                key_cache: PanoramaKeyCache | None = None) -> Rollout:
         """Run `episodes` to their end; the forward pass runs in `precision` (backward outside it).
         Greedy and sampled rollouts decide step by step and drop finished episodes from the batch the
         navigator runs on; teacher forcing and replay decide all steps at once. A sampled rollout draws
@@ -132,19 +139,25 @@ class NavigatorAgent:
         of its previous action) by row b (environmental dropout in training; rcm_core.env_dropout); the
         critic's records stay unmasked. `contrast` (teacher forcing or replay): one instruction per
         episode under which the same walk is decided again, with the same dropout masks past the
-        instruction encoder (`Rollout.contrast_log_prob`; supervised.names_contrast)."""
+        instruction encoder (`Rollout.contrast_log_prob`; supervised.names_contrast). `key_cache` (a
+        greedy or sampled rollout in evaluation mode, without feature masks) supplies the panoramas'
+        attention keys of states it has met."""
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
         if contrast is not None and (mode not in ("teacher", "replay") or len(contrast) != len(episodes)):
             raise ValueError("contrast needs teacher forcing or replay and one instruction per episode")
+        if key_cache is not None and (mode not in ("sample", "greedy") or feature_masks is not None
+                                      or key_cache.policy is not self.policy or self.policy.training):
+            raise ValueError("a key cache needs a step-by-step rollout of its own navigator in evaluation mode "
+                             "without feature masks")
         with autocast(self.device, self.precision):
             return self._rollout(env, episodes, mode, replay, generator, record_critic, temperature, record_states,
-                                 feature_masks, contrast)
+                                 feature_masks, contrast, key_cache)
 
     def _rollout(self, env: PanoramicEnv, episodes: list, mode: str, replay: list[list[int]] | None,
                  generator: torch.Generator | None, record_critic: bool, temperature: float = 1.0,
                  record_states: bool = False, feature_masks: torch.Tensor | None = None,
-                 contrast: list[str] | None = None) -> Rollout:
+                 contrast: list[str] | None = None, key_cache: PanoramaKeyCache | None = None) -> Rollout:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
         if record_states and mode not in ("sample", "greedy"):
@@ -178,7 +191,11 @@ class NavigatorAgent:
                 seen_pano, seen_cand = apply_masks(pano, feature_masks), apply_masks(cand, feature_masks)
             sub = ((seen_pano, seen_cand, mask) if rows is None
                    else (seen_pano[rows], seen_cand[rows], mask[rows]))
-            logits, state = self.policy.step(instruction, *sub, prev, state, weights)
+            keys = None
+            if key_cache is not None:
+                at = np.arange(b) if rows is None else rows.cpu().numpy()
+                keys = key_cache.keys(obs.rows[at], obs.heading[at], obs.elevation[at], sub[0])
+            logits, state = self.policy.step(instruction, *sub, prev, state, weights, keys)
             logp = torch.log_softmax(logits, 1)
             if mode == "sample":
                 draw = logp.exp() if temperature == 1.0 else torch.softmax(logits.float() / temperature, 1)

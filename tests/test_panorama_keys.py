@@ -1,0 +1,114 @@
+"""The evaluation's panorama-key cache (rcm_core.panorama_keys) decides what the uncached rollout
+decides, computes each state's keys once, stays within its bound, and refuses where it would be wrong
+(training mode, teacher forcing, feature masks)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import small_config
+from rcm_core.panorama_keys import PanoramaKeyCache
+from rcm_core.rollout import NavigatorAgent
+
+
+def _agent(tiny_world: Path, tmp_path: Path, cross_modal: bool = True):
+    from rcm_trainer.context import Context
+
+    ctx = Context.create(small_config(tiny_world, tmp_path, "common.precision=fp32"))
+    torch.manual_seed(0)
+    nav = ctx.new_navigator(cross_modal).eval()
+    return ctx, NavigatorAgent(nav, ctx.vocab, precision="fp32")
+
+
+def _states(results: list[dict]) -> set:
+    """The (viewpoint, heading, elevation) states the walks decided at."""
+    return {tuple(step) for r in results for step in r["trajectory"]}
+
+
+@pytest.mark.parametrize("cross_modal", [True, False])
+def test_cached_keys_decide_as_the_uncached_rollout(tiny_world: Path, tmp_path: Path, cross_modal: bool) -> None:
+    ctx, agent = _agent(tiny_world, tmp_path, cross_modal)
+    eps = ctx.dataset.splits["val_unseen"]
+    with torch.no_grad():
+        plain = agent.rollout(ctx.env, eps, "greedy")
+        cache = PanoramaKeyCache(agent.policy)
+        cached = agent.rollout(ctx.env, eps, "greedy", key_cache=cache)
+        again = agent.rollout(ctx.env, eps, "greedy", key_cache=cache)  # every state a hit
+    for ro in (cached, again):
+        assert ro.results == plain.results
+        for a, b in zip(plain.log_prob, ro.log_prob):
+            torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-6)
+    # one computation per state met (each a state of some walk); the instructions of a path share their start
+    assert cache.computed == len(cache) <= len(_states(plain.results))
+    assert 2 * cache.computed < cache.lookups
+    assert (cache.visual is None) == (not cross_modal)
+
+
+def test_rollout_all_caches_over_its_chunks(tiny_world: Path, tmp_path: Path) -> None:
+    ctx, agent = _agent(tiny_world, tmp_path)
+    eps = ctx.dataset.splits["val_seen"]
+    with torch.no_grad():
+        plain = agent.rollout_all(ctx.env, eps, chunk=5, cache_keys=False)
+        assert agent.rollout_all(ctx.env, eps, chunk=5) == plain
+        sampled = [agent.rollout_all(ctx.env, eps, "sample", generator=torch.Generator().manual_seed(3), chunk=5,
+                                     cache_keys=flag) for flag in (False, True)]
+    assert sampled[0] == sampled[1]
+
+
+def test_a_small_bound_starts_over_and_changes_nothing(tiny_world: Path, tmp_path: Path) -> None:
+    ctx, agent = _agent(tiny_world, tmp_path)
+    eps = ctx.dataset.splits["val_unseen"]
+    with torch.no_grad():
+        plain = agent.rollout(ctx.env, eps, "greedy")
+        cache = PanoramaKeyCache(agent.policy, max_states=len(eps))
+        bounded = agent.rollout(ctx.env, eps, "greedy", key_cache=cache)
+    assert bounded.results == plain.results
+    assert len(cache) <= len(eps)
+    assert cache.computed > len(cache)  # it started over at least once
+
+
+def test_the_cache_refuses_where_its_keys_would_be_wrong(tiny_world: Path, tmp_path: Path) -> None:
+    ctx, agent = _agent(tiny_world, tmp_path)
+    eps = ctx.dataset.splits["val_unseen"][:4]
+    cache = PanoramaKeyCache(agent.policy)
+    with torch.no_grad():
+        with pytest.raises(ValueError, match="key cache"):
+            agent.rollout(ctx.env, eps, "teacher", key_cache=cache)
+        masks = torch.ones(len(eps), ctx.dataset.feature_dim)
+        with pytest.raises(ValueError, match="key cache"):
+            agent.rollout(ctx.env, eps, "greedy", feature_masks=masks, key_cache=cache)
+        agent.policy.train()
+        with pytest.raises(ValueError, match="key cache"):
+            agent.rollout(ctx.env, eps, "greedy", key_cache=cache)
+        with pytest.raises(ValueError, match="evaluation mode"):
+            PanoramaKeyCache(agent.policy)
+        obs = ctx.env.reset(eps)
+        pano = torch.zeros(len(eps), 1, 36, agent.policy.cfg.input_dim)
+        keys = cache.keys(obs.rows, obs.heading, obs.elevation, pano[:, 0])
+        with pytest.raises(ValueError, match="evaluation mode"):
+            agent.policy.walk_sequence(pano, pano[:, :, 0], keys=type(keys)(*(k[:, None] for k in keys)))
+
+
+def test_training_evaluation_runs_without_gradients_only(tiny_world: Path, tmp_path: Path) -> None:
+    """With gradients on, rollout_all builds no cache (training rollouts keep the plain path)."""
+    ctx, agent = _agent(tiny_world, tmp_path)
+    eps = ctx.dataset.splits["val_seen"][:6]
+    seen = []
+    original = PanoramaKeyCache.keys
+
+    def spy(self, *args):
+        seen.append(len(args[0]))
+        return original(self, *args)
+
+    PanoramaKeyCache.keys = spy
+    try:
+        agent.rollout_all(ctx.env, eps)
+        assert not seen
+        with torch.no_grad():
+            agent.rollout_all(ctx.env, eps)
+    finally:
+        PanoramaKeyCache.keys = original
+    assert sum(seen) >= len(eps) and np.all(np.array(seen) > 0)
