@@ -69,6 +69,7 @@ bench: world
 	$(BIN)/python bench/bench_startup.py --data $(DATA)/default --out bench/out/startup.json
 	$(BIN)/python bench/bench_dropout.py --data $(DATA)/default --out bench/out/dropout.json
 	$(BIN)/python bench/bench_lanes.py --data $(DATA)/default --out bench/out/lanes.json
+	$(BIN)/python bench/bench_eval.py --data $(DATA)/default --out bench/out/eval.json
 
 # The paper's tables on the default world (3 seeds; under an hour each on 2 cores, in two lanes):
 # pipeline v17 on world v5; resumes per seed and stage, and takes a seed kept in results/v17/seedN/

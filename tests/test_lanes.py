@@ -81,6 +81,9 @@ def test_the_pipeline_command_names_a_failed_lane_in_one_line(tiny_world: Path, 
     assert main(argv) == 1
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert last.startswith("rcm_train: seed 0, augment: its lane process exited with 1"), last
+    # the run recorded what it was started with before its first seed (`rcm_train progress` reads it)
+    record = json.loads((tmp_path / "runs" / "pipeline_config.json").read_text())
+    assert record["command"].startswith("rcm_train pipeline --data") and record["config"]["common"]["lanes"] == 2
 
 
 def test_a_kept_evaluation_is_read_only_while_its_checkpoints_are_unchanged(tmp_path: Path) -> None:

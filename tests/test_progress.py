@@ -122,3 +122,38 @@ def test_sil_unseen_caps_come_from_its_split_before_its_exploration_logs_them(tm
     elsewhere = load_config(sets=[f"common.data={tmp_path / 'none'}", "sil.iterations=5"])
     caps = {p["name"]: p["cap"] for p in seed_progress(elsewhere, run)["phases"]}
     assert caps["sil_unseen_val"] == 9 and caps["sil_unseen_test"] == 5
+
+
+def test_progress_reads_the_caps_the_pipeline_recorded(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A pipeline run records its configuration in its --out; `progress` without flags reads the caps
+    from it, and with flags that differ says where."""
+    from rcm_trainer.progress import RUN_CONFIG, record_run_config
+
+    out = tmp_path / "runs"
+    (out / "seed1").mkdir(parents=True)
+    _log(out / "seed1" / "sl_seq2seq_aug.log.jsonl", [(i, 2.0 * i, None) for i in range(1, 5)])
+    started = load_config(sets=["supervised.speaker_follower_iterations=2000", "rl.iterations=600",
+                                f"common.out={out}", "common.lanes=1"])
+    record_run_config(out, started, "rcm_train pipeline --set supervised.speaker_follower_iterations=2000")
+    assert json.loads((out / RUN_CONFIG).read_text())["config"]["rl"]["iterations"] == 600
+
+    def caps(*flags: str) -> dict[str, int]:
+        assert main(["progress", "--out", str(out), *flags, "--json", str(tmp_path / "p.json")]) == 0
+        return {p["name"]: p["cap"] for p in json.loads((tmp_path / "p.json").read_text())[0]["phases"]}
+
+    recorded = caps()
+    assert "caps from" in capsys.readouterr().out
+    assert recorded["sl_seq2seq_aug"] == 2000 and recorded["rl_rcm"] == 600
+    assert recorded["sl_rcm"] == load_config().supervised.iterations
+    given = caps("--set", "rl.iterations=50")  # flags given: they decide, and the note names every difference
+    text = capsys.readouterr().out
+    assert given["rl_rcm"] == 50 and given["sl_seq2seq_aug"] == load_config().supervised.iterations
+    assert "rl.iterations" in text and "supervised.speaker_follower_iterations" in text
+    assert "common.lanes" not in text  # the machine's settings are not differences
+    # a record that is not one: one readable line naming the file, exit 1
+    (out / RUN_CONFIG).write_text('{"command": "x"}')
+    assert main(["progress", "--out", str(out)]) == 1
+    assert f"{RUN_CONFIG}: not a run record" in capsys.readouterr().err
+    (out / RUN_CONFIG).write_text(json.dumps({"config": {"rl": {"no_such_key": 1}}}))
+    assert main(["progress", "--out", str(out)]) == 1
+    assert "unknown key rl.no_such_key" in capsys.readouterr().err

@@ -31,7 +31,7 @@ import numpy as np
 from rcm_core.errors import DataError
 from rcm_core.metrics import evaluate, format_table, parse_results
 
-from .config import load_config
+from .config import MACHINE_KEYS, load_config
 from .lanes import LaneError
 
 
@@ -101,7 +101,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--prior", type=Path, help="an instruction prior (a speaker trained with critic.blind=true): "
                                               "also the AUC of log p(X | tau) - log p(X) per word")
     p = add("progress", "per seed and stage of a pipeline's --out: iterations done and left (to the cap, to the "
-                        "earliest early stop), seconds per iteration (give the run's --schedule and --set)")
+                        "earliest early stop), seconds per iteration (caps from the run's record, or the "
+                        "--schedule and --set given)")
     p.add_argument("--json", type=Path, help="also write the report here")
     p = sub.add_parser("export", help="store a checkpoint with float16 weights (what the nodes ship)")
     p.add_argument("--checkpoint", type=Path, required=True)
@@ -164,7 +165,7 @@ def _run(args: argparse.Namespace, cfg) -> int:
         return run_pipeline(cfg, args.seeds, args.results, argv_text=args.argv_text)
     if args.command == "progress":
         from .progress import format_progress, run_progress
-        report = run_progress(cfg, Path(cfg.common.out))
+        report = run_progress(_progress_config(args, cfg), Path(cfg.common.out))
         print(format_progress(report))
         if args.json:
             args.json.write_text(json.dumps(report, indent=1))
@@ -300,12 +301,37 @@ def export(path: Path, kind: str, out: Path) -> int:
     return 0
 
 
+# the keys of `common` a progress report takes from its own flags, not from the run's record
+PROGRESS_OWN_KEYS = ("data", "out", "seed", "device")
+
+
+def _progress_config(args: argparse.Namespace, cfg):
+    """The configuration `progress` reads the caps from: the run's record unless this invocation gives
+    a schedule, a config file or a stage --set (then those, with a note where they differ from it)."""
+    from .progress import RUN_CONFIG, config_differences, recorded_run_config
+
+    own = [f"common.{k}={getattr(args, k)}" for k in PROGRESS_OWN_KEYS if getattr(args, k) is not None]
+    recorded = recorded_run_config(Path(cfg.common.out), own)
+    if recorded is None:
+        return cfg
+    if args.schedule == "default" and args.config is None and not args.set:
+        print(f"caps from {Path(cfg.common.out) / RUN_CONFIG}")
+        return recorded
+    differ = config_differences(cfg, recorded, ignore=MACHINE_KEYS)
+    if differ:
+        print(f"note: the flags given differ from {Path(cfg.common.out) / RUN_CONFIG} in {', '.join(differ)}; "
+              "the caps follow the flags")
+    return cfg
+
+
 def run_pipeline(cfg, seeds: list[int], results_dir: Path, argv_text: str = "") -> int:
     from .pipeline import run_seed, selected_iterations, trained_config, world_fingerprint
+    from .progress import record_run_config
     from .report import write_tables
 
     t0 = time.perf_counter()
     base = Path(cfg.common.out)
+    record_run_config(base, cfg, argv_text or "rcm_train pipeline")
     world = world_fingerprint(Path(cfg.common.data))
     config, done = trained_config(cfg, world), []
     for seed in seeds:

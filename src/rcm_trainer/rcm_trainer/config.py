@@ -283,6 +283,10 @@ def apply_overrides(cfg: TrainConfig, data: dict | None = None, sets: list[str] 
     return cfg
 
 
+# the keys of `common` that are the machine's and the paths' settings, which do not change what a seed
+# trains (left out of a seed's recorded configuration, and of the comparisons with it)
+MACHINE_KEYS = ("data", "out", "seed", "device", "threads", "lanes", "precision", "progress")
+
 # bounds of the sizes a config sets: a batch is held in memory whole, and an episode's tensors grow with its steps
 BATCH_SIZE_BOUND = 4096
 MAX_STEPS_BOUND = 1000

@@ -26,7 +26,7 @@ from rcm_core.metrics import evaluate, parse_results
 from rcm_world.baselines import run_random_walker
 
 from . import stage_log
-from .config import TrainConfig
+from .config import MACHINE_KEYS, TrainConfig
 from .seed_stages import (
     EVAL_INPUTS,
     EVAL_SPLITS,
@@ -43,10 +43,6 @@ ABLATION_ROWS = ("Speaker-Follower", "RCM + SIL (train)", "RCM", "- intrinsic re
                  "- cross-modal reasoning", "RCM + SIL (unseen)")
 COMPARISON_ROWS = ("Random", "seq2seq", "Speaker-Follower", "+ beam search", "RCM", "RCM + SIL (train)",
                    "RCM + SIL (unseen)")
-
-
-# the machine's and the paths' settings, which do not change what a seed trains
-MACHINE_KEYS = ("data", "out", "seed", "device", "threads", "lanes", "precision", "progress")
 
 
 # Keys added after seeds were recorded, with the value that was the behaviour before them: left out of

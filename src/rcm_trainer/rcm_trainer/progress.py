@@ -6,9 +6,11 @@ seed needs to know: which stages finished (their checkpoint exists), where the i
 state), the iterations each stage has left (at most to its cap; at least to its early stop if no
 evaluation improves from here on), and the seconds per iteration over the stage's last iterations,
 evaluations included and pauses left out. It reads logs and file names only, never a model, so it is
-quick while the run goes on. The caps come from the configuration the run was started with, given the
-same way (`--schedule`, `--set`); SIL (unseen)'s, which `sil.unseen_passes` sizes to its buffer, from
-the record its exploration logs, and before it from the size of the split in `common.data`.
+quick while the run goes on. The caps come from the configuration the run was started with: the one
+`rcm_train pipeline` records in its --out (`RUN_CONFIG`) when no `--schedule`, `--config` or stage
+`--set` is given, else the one given (with a note naming the keys where it differs from the record);
+SIL (unseen)'s, which `sil.unseen_passes` sizes to its buffer, from the record its exploration logs,
+and before it from the size of the split in `common.data`.
 """
 
 from __future__ import annotations
@@ -18,7 +20,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from . import stage_log
-from .config import TrainConfig
+from .config import TrainConfig, apply_overrides, check_ranges
+
+RUN_CONFIG = "pipeline_config.json"  # in a pipeline's --out: the configuration and command it was started with
 
 # two records further apart than this are a pause or another sitting, not an iteration's time
 PAUSE_S = 120.0
@@ -47,6 +51,40 @@ class Phase:
     @property
     def score_key(self) -> str:
         return "val_perplexity" if self.section == "critic" else "val_spl"
+
+
+def record_run_config(out: Path, cfg: TrainConfig, command: str) -> None:
+    """Write the configuration a pipeline run starts with (every key) and its command line into its
+    --out, so `rcm_train progress` knows the caps without being told the flags again. A later
+    invocation on the same --out (resuming) writes it again."""
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / (RUN_CONFIG + ".tmp")
+    tmp.write_text(json.dumps({"command": command, "config": cfg.to_dict()}, indent=1))
+    tmp.replace(out / RUN_CONFIG)
+
+
+def recorded_run_config(out: Path, sets: list[str]) -> TrainConfig | None:
+    """The configuration recorded in `out` (None when there is none), with `sets` (the machine's and
+    paths' keys of this invocation) over it; ValueError naming the file when it is not a record."""
+    path = out / RUN_CONFIG
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+        config = record["config"]
+        if not isinstance(config, dict):
+            raise TypeError
+    except (ValueError, TypeError, KeyError):
+        raise ValueError(f"{path}: not a run record (a JSON object with a 'config' object expected)") from None
+    return check_ranges(apply_overrides(TrainConfig(), config, sets, source=str(path)))
+
+
+def config_differences(a: TrainConfig, b: TrainConfig, ignore: tuple[str, ...] = ()) -> list[str]:
+    """`stage.key` of every key whose value differs between two configurations (`ignore`: keys of
+    `common` left out, such as the paths)."""
+    da, db = a.to_dict(), b.to_dict()
+    return [f"{stage}.{key}" for stage in da for key in da[stage]
+            if not (stage == "common" and key in ignore) and da[stage][key] != db[stage].get(key)]
 
 
 def stage_phases(cfg: TrainConfig, stage: str, section: str) -> list[Phase]:
