@@ -1,6 +1,7 @@
-"""The evaluation's panorama-key cache (rcm_core.panorama_keys) decides what the uncached rollout
-decides, computes each state's keys once, stays within its bound, and refuses where it would be wrong
-(training mode, teacher forcing, feature masks)."""
+"""The shortcuts of rollouts without gradients: the panorama-key cache (rcm_core.panorama_keys) decides
+what the uncached rollout decides, computes each state's keys once, stays within its bound, and
+refuses where it would be wrong (training mode, teacher forcing, feature masks); a batch's repeated
+instructions are encoded once; SIL's exploration keeps the same buffer with both."""
 
 from __future__ import annotations
 
@@ -112,3 +113,45 @@ def test_training_evaluation_runs_without_gradients_only(tiny_world: Path, tmp_p
     finally:
         PanoramaKeyCache.keys = original
     assert sum(seen) >= len(eps) and np.all(np.array(seen) > 0)
+
+
+def test_repeated_instructions_are_encoded_once_without_gradients(tiny_world: Path, tmp_path: Path) -> None:
+    ctx, agent = _agent(tiny_world, tmp_path)
+    texts = [e.instruction for e in ctx.dataset.splits["val_unseen"][:5]]
+    repeated = [t for t in texts for _ in range(4)]
+    rows = []
+    encode = agent.policy.encode
+
+    def spy(tokens, lengths):
+        rows.append(len(tokens))
+        return encode(tokens, lengths)
+
+    agent.policy.encode = spy
+    with torch.no_grad():
+        once = agent.encode(repeated)
+    with torch.enable_grad():
+        plain = agent.encode(repeated)  # with gradients every row is encoded (their backward differs)
+    assert rows == [len(set(texts)), len(repeated)]
+    for a, b in zip(once, plain):
+        torch.testing.assert_close(a, b.detach(), rtol=1e-6, atol=1e-6)
+
+
+def test_sil_exploration_keeps_its_buffer_with_the_shortcuts(tiny_world: Path, tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """SIL's exploration (ten samples of each instruction) with the key cache and the instructions
+    encoded once picks the trajectories it picks without them."""
+    import rcm_trainer.sil as sil
+
+    ctx, agent = _agent(tiny_world, tmp_path)
+    critic = ctx.new_critic().eval()
+    eps = ctx.dataset.splits["val_unseen"][:12]
+    fast = sil.explore(ctx, agent.policy, critic, eps, 10, seed=3)
+
+    def plain_encode(self, instructions):
+        tokens, lengths = self.vocab.batch(instructions)
+        return self.policy.encode(torch.from_numpy(tokens), torch.from_numpy(lengths))
+
+    monkeypatch.setattr(sil, "PanoramaKeyCache", lambda model: None)
+    monkeypatch.setattr(NavigatorAgent, "encode", plain_encode)
+    assert sil.explore(ctx, agent.policy.eval(), critic, eps, 10, seed=3) == fast
+    assert len(fast) == len(eps)

@@ -102,8 +102,18 @@ class NavigatorAgent:
         autocast(self.device, precision)  # validates the name
 
     def encode(self, instructions: list[str]) -> EncodedInstruction:
-        tokens, lengths = self.vocab.batch(instructions)
-        return self.policy.encode(torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
+        """The instructions encoded, one row each. Without gradients and in evaluation mode, a batch that
+        repeats instructions (SIL's and the critic check's samples: each instruction ten times) encodes
+        each once and repeats the rows: the LSTM's and the keys' rows do not depend on which other rows
+        share the call, and the longest instruction, which sets the padding, is among them."""
+        first = dict.fromkeys(instructions)
+        if torch.is_grad_enabled() or self.policy.training or len(first) == len(instructions):
+            tokens, lengths = self.vocab.batch(instructions)
+            return self.policy.encode(torch.from_numpy(tokens).to(self.device), torch.from_numpy(lengths))
+        row = {text: i for i, text in enumerate(first)}
+        once = self.encode(list(first))
+        index = torch.tensor([row[text] for text in instructions], dtype=torch.long, device=self.device)
+        return EncodedInstruction(*(x.index_select(0, index) for x in once))
 
     def rollout_all(self, env: PanoramicEnv, episodes: list, mode: str = "greedy",
                     generator: torch.Generator | None = None, chunk: int = EVAL_CHUNK,

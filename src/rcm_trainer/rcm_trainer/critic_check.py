@@ -49,6 +49,7 @@ from rcm_core.conventions import EVAL_CHUNK, NUM_VIEWS, SUCCESS_DISTANCE
 from rcm_core.critic import MatchingCritic, length_normalised, require_kind
 from rcm_core.metrics import evaluate, parse_results
 from rcm_core.model import Navigator
+from rcm_core.panorama_keys import PanoramaKeyCache
 
 from .context import Context
 from .critic_stage import critic_scores, teacher_trajectories, token_batch
@@ -108,10 +109,11 @@ def critic_separation(ctx: Context, navigator: Navigator, critic: MatchingCritic
     agent = ctx.agent(navigator)
     was = navigator.training
     navigator.eval()
+    cache = PanoramaKeyCache(navigator)
     scores, contrast, success, results, reference, calibrated = [], [], [], [], [], []
     for i in range(0, len(episodes), EVAL_CHUNK):
         chunk = episodes[i:i + EVAL_CHUNK]
-        ro = agent.rollout(ctx.env, chunk, "greedy", record_critic=True)
+        ro = agent.rollout(ctx.env, chunk, "greedy", record_critic=True, key_cache=cache)
         walked = agent.rollout(ctx.env, chunk, "teacher", record_critic=True)  # the reference paths
         r_intr, against_others, reference_gap, against_prior = _scores(ctx, critic, ro.critic_inputs(),
                                                                        walked.critic_inputs(), chunk, prior)
@@ -280,7 +282,9 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
     ok, score, posterior, listener_ok, candidates, greedy_results = [], [], [], [], [], []
     kept: dict[float, list[np.ndarray]] = {w: [] for w in speaker_weights}
     agent = ctx.agent(navigator)
-    for chunk, ro, scores in sampled_and_scored(ctx, agent, critic, episodes, samples, gen, per_batch, temperature):
+    cache = PanoramaKeyCache(navigator)  # the samples' and the greedy walks' states, over all chunks
+    for chunk, ro, scores in sampled_and_scored(ctx, agent, critic, episodes, samples, gen, per_batch, temperature,
+                                                cache):
         success = ro.final_distance <= SUCCESS_DISTANCE
         ok.append(success)
         score.append(scores.astype(float))
@@ -290,7 +294,7 @@ def sil_selection(ctx: Context, navigator: Navigator, critic: MatchingCritic, sp
                                                         picks(words, ro, scores, samples, w)])
         # the greedy walk of each instruction, scored by the critic among its samples (log p(X | tau) = |X| log R)
         distinct = chunk[::samples]
-        walked = agent.rollout(ctx.env, distinct, "greedy", record_critic=True)
+        walked = agent.rollout(ctx.env, distinct, "greedy", record_critic=True, key_cache=cache)
         greedy_results += walked.results  # the greedy walks, scored officially below (one walk each)
         own = critic_scores(ctx, critic, walked.critic_inputs(), [e.instruction for e in distinct]).cpu().numpy()
         count = np.maximum(words, 1).astype(float)  # |X| per trajectory

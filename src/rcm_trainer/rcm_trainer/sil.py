@@ -31,6 +31,7 @@ from rcm_core.beam_search import rerank
 from rcm_core.critic import MatchingCritic
 from rcm_core.dataset import Episode
 from rcm_core.model import Navigator
+from rcm_core.panorama_keys import PanoramaKeyCache
 from rcm_core.rollout import NavigatorAgent, Rollout
 
 from .context import Context, FitResult, batches, fit
@@ -52,16 +53,18 @@ def goal_free(e: Episode) -> Episode:
 
 
 def sampled_and_scored(ctx: Context, agent: NavigatorAgent, critic: MatchingCritic, episodes: list[Episode],
-                       samples: int, generator: torch.Generator, per_batch: int, temperature: float = 1.0
+                       samples: int, generator: torch.Generator, per_batch: int, temperature: float = 1.0,
+                       key_cache: PanoramaKeyCache | None = None
                        ) -> Iterator[tuple[list[Episode], Rollout, np.ndarray]]:
     """SIL's exploration walk: each episode `samples` times in a row, sampled from the policy (at
     `temperature`) in chunks of `per_batch` episodes (a multiple of `samples`): (chunk, its rollout,
-    R_intr of each trajectory)."""
+    R_intr of each trajectory). `key_cache`: the panorama keys of the states met, over all chunks (the
+    navigator in evaluation mode; an instruction's samples share their start and most of their walks)."""
     repeated = [e for e in episodes for _ in range(samples)]
     for i in range(0, len(repeated), per_batch):
         chunk = repeated[i:i + per_batch]
         ro = agent.rollout(ctx.env, chunk, "sample", generator=generator, record_critic=True,
-                           temperature=temperature)
+                           temperature=temperature, key_cache=key_cache)
         yield chunk, ro, critic_scores(ctx, critic, ro.critic_inputs(), [e.instruction for e in chunk]).cpu().numpy()
 
 
@@ -89,7 +92,9 @@ def explore(ctx: Context, model: Navigator, critic: MatchingCritic, episodes: li
     model.eval()  # sampling from the policy itself, without dropout noise
     buffer: dict[str, BufferEntry] = {}
     per_batch = max(1, ctx.cfg.common.batch_size // samples) * samples
-    for chunk, ro, scores in sampled_and_scored(ctx, agent, critic, free, samples, gen, per_batch, temperature):
+    cache = PanoramaKeyCache(model)
+    for chunk, ro, scores in sampled_and_scored(ctx, agent, critic, free, samples, gen, per_batch, temperature,
+                                                cache):
         acts = ro.action_sequences()
         for g, k in enumerate(picks(instruction_lengths(ctx, chunk), ro, scores, samples, speaker_weight)):
             i = g * samples + int(k)  # an instruction's samples are consecutive within one chunk
