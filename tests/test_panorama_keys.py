@@ -88,7 +88,7 @@ def test_the_cache_refuses_where_its_keys_would_be_wrong(tiny_world: Path, tmp_p
             PanoramaKeyCache(agent.policy)
         obs = ctx.env.reset(eps)
         pano = torch.zeros(len(eps), 1, 36, agent.policy.cfg.input_dim)
-        keys = cache.keys(obs.rows, obs.heading, obs.elevation, pano[:, 0])
+        keys = cache.keys(obs.table, obs.rows, obs.heading, obs.elevation, pano[:, 0])
         with pytest.raises(ValueError, match="evaluation mode"):
             agent.policy.walk_sequence(pano, pano[:, :, 0], keys=type(keys)(*(k[:, None] for k in keys)))
 
@@ -155,3 +155,26 @@ def test_sil_exploration_keeps_its_buffer_with_the_shortcuts(tiny_world: Path, t
     monkeypatch.setattr(NavigatorAgent, "encode", plain_encode)
     assert sil.explore(ctx, agent.policy.eval(), critic, eps, 10, seed=3) == fast
     assert len(fast) == len(eps)
+
+
+def test_one_cache_over_walks_in_two_feature_tables(tiny_world: Path, tmp_path: Path) -> None:
+    """A cache carried from walk to walk (the language check's) starts over when the feature table
+    changes (the zeroed-vision walk), so no state is given another table's keys."""
+    from rcm_core.env import PanoramicEnv
+    from rcm_trainer.language_use import language_use, navigator_walker, without_vision
+
+    ctx, agent = _agent(tiny_world, tmp_path)
+    eps = ctx.dataset.splits["val_unseen"]
+    blind = PanoramicEnv(without_vision(ctx.dataset))
+    cache = PanoramaKeyCache(agent.policy)
+    with torch.no_grad():
+        for env in (ctx.env, blind, ctx.env):
+            assert agent.rollout_all(env, eps, key_cache=cache) == agent.rollout_all(env, eps, cache_keys=False)
+    assert cache.table is ctx.dataset.features
+    shared = language_use(navigator_walker(ctx, agent.policy), ctx.dataset, "val_unseen")
+
+    def uncached(env, episodes):
+        with torch.no_grad():
+            return agent.rollout_all(env, episodes, cache_keys=False)
+
+    assert shared == language_use(uncached, ctx.dataset, "val_unseen")

@@ -31,6 +31,7 @@ class PanoramaKeyCache:
             raise ValueError("panorama keys are cached in evaluation mode only (training drops views out)")
         self.policy, self.max_states = policy, max_states
         self.slots: dict[tuple[int, float, float], int] = {}
+        self.table: np.ndarray | None = None  # the feature table whose rows key the states held
         self.history: torch.Tensor | None = None  # [capacity, 36, A_h]
         self.visual: torch.Tensor | None = None
         self.computed = 0  # states whose keys were computed (hits = lookups - computed)
@@ -39,12 +40,15 @@ class PanoramaKeyCache:
     def __len__(self) -> int:
         return len(self.slots)
 
-    def keys(self, rows: np.ndarray, heading: np.ndarray, elevation: np.ndarray, pano: torch.Tensor) -> PanoramaKeys:
-        """The keys [B, 36, A] of B states: feature-table rows [B], headings and elevations [B] (radians)
-        and their panoramas [B, 36, D+128] (read only for states not yet cached)."""
+    def keys(self, table: np.ndarray, rows: np.ndarray, heading: np.ndarray, elevation: np.ndarray,
+             pano: torch.Tensor) -> PanoramaKeys:
+        """The keys [B, 36, A] of B states: the feature table their panoramas are rows of, the rows [B],
+        headings and elevations [B] (radians) and their panoramas [B, 36, D+128] (read only for states
+        not yet cached). Another table than the one the held states came from starts the cache over."""
         states = list(zip(rows.tolist(), heading.tolist(), elevation.tolist()))
-        if len(self.slots) + len(states) > self.max_states:
-            self.slots, self.history, self.visual = {}, None, None  # bounded: start over
+        if table is not self.table or len(self.slots) + len(states) > self.max_states:
+            self.slots, self.history, self.visual = {}, None, None  # another world's rows, or bounded
+            self.table = table
         new: dict[tuple[int, float, float], int] = {}
         first = []  # batch index of each state's first occurrence among the new ones
         for i, s in enumerate(states):

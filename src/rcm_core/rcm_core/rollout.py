@@ -117,17 +117,18 @@ class NavigatorAgent:
 
     def rollout_all(self, env: PanoramicEnv, episodes: list, mode: str = "greedy",
                     generator: torch.Generator | None = None, chunk: int = EVAL_CHUNK,
-                    cache_keys: bool = True) -> list[dict]:
+                    cache_keys: bool = True, key_cache: PanoramaKeyCache | None = None) -> list[dict]:
         """The R2R results of every episode, in the given order (evaluation). Episodes run in chunks of
         similar instruction length, so each chunk's padding, and with it the instruction LSTM's and the
         textual attention's work, follows its own longest instruction. Without gradients and in
         evaluation mode, the panoramas' attention keys are computed once per state over all chunks
-        (rcm_core.panorama_keys; `cache_keys=False` computes them at every decision, the same figures)."""
+        (rcm_core.panorama_keys; `cache_keys=False` computes them at every decision, the same figures);
+        `key_cache` continues a caller's cache (several walks of one navigator in the same houses)."""
         lengths = [len(self.vocab.encode(e.instruction)) for e in episodes]
         order = sorted(range(len(episodes)), key=lambda i: lengths[i])
         results: list[dict] = [{}] * len(episodes)
         cached = cache_keys and not torch.is_grad_enabled() and not self.policy.training
-        cache = PanoramaKeyCache(self.policy) if cached else None
+        cache = (key_cache if key_cache is not None else PanoramaKeyCache(self.policy)) if cached else None
         for start in range(0, len(order), chunk):
             picked = order[start:start + chunk]
             ro = self.rollout(env, [episodes[i] for i in picked], mode, generator=generator, key_cache=cache)
@@ -204,7 +205,7 @@ class NavigatorAgent:
             keys = None
             if key_cache is not None:
                 at = np.arange(b) if rows is None else rows.cpu().numpy()
-                keys = key_cache.keys(obs.rows[at], obs.heading[at], obs.elevation[at], sub[0])
+                keys = key_cache.keys(obs.table, obs.rows[at], obs.heading[at], obs.elevation[at], sub[0])
             logits, state = self.policy.step(instruction, *sub, prev, state, weights, keys)
             logp = torch.log_softmax(logits, 1)
             if mode == "sample":

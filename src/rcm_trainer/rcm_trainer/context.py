@@ -25,6 +25,7 @@ from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.env import PanoramicEnv
 from rcm_core.metrics import evaluate, parse_results
 from rcm_core.model import Navigator, NavigatorConfig, autocast, resolve_precision
+from rcm_core.panorama_keys import PanoramaKeyCache
 from rcm_core.rollout import NavigatorAgent
 from rcm_core.vocabulary import Vocabulary, load_glove
 
@@ -177,17 +178,18 @@ class Context:
 
     # --------------------------------------------------------- evaluation
     def evaluate_navigator(self, model: Navigator, split: str | None, mode: str = "greedy",
-                           episodes: list[Episode] | None = None, env: PanoramicEnv | None = None
-                           ) -> tuple[dict, list[dict]]:
+                           episodes: list[Episode] | None = None, env: PanoramicEnv | None = None,
+                           key_cache: PanoramaKeyCache | None = None) -> tuple[dict, list[dict]]:
         """(summary of `split`, results) of `model` in evaluation mode; with `episodes`, just their results
-        ({} for the summary); `env` replaces the context's environment (e.g. over other features)."""
+        ({} for the summary); `env` replaces the context's environment (e.g. over other features);
+        `key_cache` carries the panorama keys from one walk of the model to the next."""
         agent = self.agent(model)
         eps = episodes if episodes is not None else self.dataset.splits[split]
         was_training = model.training
         model.eval()
         gen = torch.Generator().manual_seed(self.cfg.common.seed)
         with torch.no_grad():
-            results = agent.rollout_all(env or self.env, eps, mode, generator=gen)
+            results = agent.rollout_all(env or self.env, eps, mode, generator=gen, key_cache=key_cache)
         model.train(was_training)
         if episodes is not None:
             return {}, results

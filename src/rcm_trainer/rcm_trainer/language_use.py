@@ -30,6 +30,7 @@ from rcm_core.dataset import Episode, R2RDataset
 from rcm_core.env import PanoramicEnv
 from rcm_core.metrics import evaluate, parse_results
 from rcm_core.model import Navigator
+from rcm_core.panorama_keys import PanoramaKeyCache
 
 from .context import Context
 from .word_classes import LEFT_RIGHT, swap_names
@@ -99,5 +100,11 @@ def language_use(walk: Walker, dataset: R2RDataset, split: str, seed: int = 0) -
 
 
 def navigator_walker(ctx: Context, model: Navigator) -> Walker:
-    """Greedy decoding with `model`, as the trainer evaluates it (`Context.evaluate_navigator`)."""
-    return lambda env, episodes: ctx.evaluate_navigator(model, None, episodes=episodes, env=env)[1]
+    """Greedy decoding with `model`, as the trainer evaluates it (`Context.evaluate_navigator`), for one
+    language check: its walks share one panorama-key cache, so the model's weights must not change
+    while the walker is used. The own, other-path, swapped-name and mirrored-turn walks meet the same
+    houses' states; the zeroed features' table starts the cache over."""
+    was = model.training
+    cache = PanoramaKeyCache(model.eval())
+    model.train(was)
+    return lambda env, episodes: ctx.evaluate_navigator(model, None, episodes=episodes, env=env, key_cache=cache)[1]
