@@ -56,7 +56,9 @@ def test_rollout_all_caches_over_its_chunks(tiny_world: Path, tmp_path: Path) ->
         assert agent.rollout_all(ctx.env, eps, chunk=5) == plain
         sampled = [agent.rollout_all(ctx.env, eps, "sample", generator=torch.Generator().manual_seed(3), chunk=5,
                                      cache_keys=flag) for flag in (False, True)]
+        teacher = agent.rollout_all(ctx.env, eps, "teacher", chunk=5)  # decided all at once: no cache
     assert sampled[0] == sampled[1]
+    assert [r["trajectory"][-1][0] for r in teacher] == [e.path[-1] for e in eps]
 
 
 def test_a_small_bound_starts_over_and_changes_nothing(tiny_world: Path, tmp_path: Path) -> None:

@@ -7,8 +7,9 @@ orientation of each view relative to the agent. While the weights are fixed and 
 out, a state met again has the same keys, and a greedy evaluation of a split meets each state 3-4
 times (three instructions per path, all starting at the same state, and walks that overlap). The
 cache keys a state by (feature row, heading, elevation) and computes only the states it has not met.
-A matmul's output rows do not depend on which other rows share the call (checked for these shapes
-in fp32 and bf16 by bench/bench_eval.py), so the decisions are the ones the uncached rollout makes.
+A matmul's output rows do not depend on which other rows share the call (checked for the trainer's
+shapes in fp32 and bf16; tests/test_panorama_keys.py compares the rollouts, and bench/bench_eval.py
+fails if the cached ones walk differently), so the decisions are the ones the uncached rollout makes.
 """
 
 from __future__ import annotations

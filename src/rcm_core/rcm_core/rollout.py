@@ -127,7 +127,8 @@ class NavigatorAgent:
         lengths = [len(self.vocab.encode(e.instruction)) for e in episodes]
         order = sorted(range(len(episodes)), key=lambda i: lengths[i])
         results: list[dict] = [{}] * len(episodes)
-        cached = cache_keys and not torch.is_grad_enabled() and not self.policy.training
+        cached = (cache_keys and mode in ("sample", "greedy") and not torch.is_grad_enabled()
+                  and not self.policy.training)
         cache = (key_cache if key_cache is not None else PanoramaKeyCache(self.policy)) if cached else None
         for start in range(0, len(order), chunk):
             picked = order[start:start + chunk]
