@@ -111,12 +111,17 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+# the keys of `common` every training command takes as flags of their own (--data, --out, ...)
+FLAG_KEYS = ("data", "out", "seed", "device")
+
+
+def _flag_sets(args: argparse.Namespace) -> list[str]:
+    """`common.<key>=<value>` for each of FLAG_KEYS given on the command line."""
+    return [f"common.{key}={getattr(args, key)}" for key in FLAG_KEYS if getattr(args, key) is not None]
+
+
 def _config(args: argparse.Namespace):
-    sets = list(args.set)
-    for key in ("data", "out", "seed", "device"):
-        if getattr(args, key) is not None:
-            sets.append(f"common.{key}={getattr(args, key)}")
-    return load_config(args.config, sets, args.schedule)
+    return load_config(args.config, list(args.set) + _flag_sets(args), args.schedule)
 
 
 def _init_distributed() -> None:
@@ -301,17 +306,12 @@ def export(path: Path, kind: str, out: Path) -> int:
     return 0
 
 
-# the keys of `common` a progress report takes from its own flags, not from the run's record
-PROGRESS_OWN_KEYS = ("data", "out", "seed", "device")
-
-
 def _progress_config(args: argparse.Namespace, cfg):
     """The configuration `progress` reads the caps from: the run's record unless this invocation gives
     a schedule, a config file or a stage --set (then those, with a note where they differ from it)."""
     from .progress import RUN_CONFIG, config_differences, recorded_run_config
 
-    own = [f"common.{k}={getattr(args, k)}" for k in PROGRESS_OWN_KEYS if getattr(args, k) is not None]
-    recorded = recorded_run_config(Path(cfg.common.out), own)
+    recorded = recorded_run_config(Path(cfg.common.out), _flag_sets(args))  # this invocation's own flags over it
     if recorded is None:
         return cfg
     if args.schedule == "default" and args.config is None and not args.set:

@@ -39,11 +39,11 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def write_json_whole(path: Path, obj: Any) -> None:
+def write_json_whole(path: Path, obj: Any, indent: int | None = None) -> None:
     """`obj` as JSON in `path`, through a temporary file renamed over it: a sitting killed while it
     writes leaves the previous file (or none), never half of one."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj))
+    tmp.write_text(json.dumps(obj, indent=indent))
     tmp.replace(path)
 
 

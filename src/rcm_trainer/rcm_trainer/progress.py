@@ -57,10 +57,10 @@ def record_run_config(out: Path, cfg: TrainConfig, command: str) -> None:
     """Write the configuration a pipeline run starts with (every key) and its command line into its
     --out, so `rcm_train progress` knows the caps without being told the flags again. A later
     invocation on the same --out (resuming) writes it again."""
+    from .context import write_json_whole  # the pipeline's caller has torch loaded; progress itself never does
+
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / (RUN_CONFIG + ".tmp")
-    tmp.write_text(json.dumps({"command": command, "config": cfg.to_dict()}, indent=1))
-    tmp.replace(out / RUN_CONFIG)
+    write_json_whole(out / RUN_CONFIG, {"command": command, "config": cfg.to_dict()}, indent=1)
 
 
 def recorded_run_config(out: Path, sets: list[str]) -> TrainConfig | None:
